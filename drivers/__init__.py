@@ -1,0 +1,1 @@
+"""Drivers: the hardware side of the loop, one module per backend, plus the plant they share."""

@@ -1,0 +1,173 @@
+"""The simulated crane: eqs (22)-(26) with delayed states, integrated by fixed-step RK4.
+
+`SimulatedCrane` behaves toward the rest of the system as the rig does: it takes motor voltages
+and reports encoder counts and limit-switch states. Its exact state (`truth`) exists for logs
+and tests; no controller is ever fed it. The simulated driver and the hardware emulators share
+this one class.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from drivers.crane_model import CraneParameters, drift_and_gain
+
+ENCODER_CHANNELS = ("trolley", "slew", "cable", "swing_in_plane", "swing_out_of_plane")
+LIMIT_SWITCHES = ("trolley_min", "trolley_max", "slew_min", "slew_max")
+
+
+@dataclass(frozen=True)
+class Wave:
+    """a * wave(omega t) * exp(-decay t): the shape of the paper's h_q(t) and d_q(t), Section IV."""
+
+    amplitude: float = 0.0
+    omega: float = 1.0
+    wave: str = "sin"  # "sin" or "cos"
+    decay: float = 0.0
+
+    def __call__(self, t: float) -> float:
+        if self.amplitude == 0.0:
+            return 0.0
+        carrier = math.sin(self.omega * t) if self.wave == "sin" else math.cos(self.omega * t)
+        return self.amplitude * carrier * math.exp(-self.decay * t)
+
+
+class DelayLine:
+    """Past values of one signal on a uniform time grid, read back by linear interpolation.
+
+    Holds x(k h) for the last `tau / h + 2` steps; before t = 0 the history is phi(t) = 0, the
+    paper's initial function.
+    """
+
+    def __init__(self, tau: float, step: float):
+        self.tau = tau
+        self.step = step
+        self._size = int(math.ceil(tau / step)) + 2
+        self._values = [0.0] * self._size
+        self._newest = -1  # index k of the newest stored sample x(k h)
+
+    def push(self, value: float) -> None:
+        """Store x at the next grid time (k h, k = 0, 1, ...)."""
+        self._newest += 1
+        self._values[self._newest % self._size] = value
+
+    def delayed(self, t: float) -> float:
+        """x(t - tau), t no later than one step after the newest sample."""
+        when = (t - self.tau) / self.step
+        if when < 0.0:
+            return 0.0
+        k = int(when)
+        frac = when - k
+        # Rounding can put `when` a hair past the newest sample: hold the newest value.
+        if k >= self._newest:
+            return self._values[self._newest % self._size]
+        a = self._values[k % self._size]
+        b = self._values[(k + 1) % self._size]
+        return a + frac * (b - a)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the simulated crane needs, in plain values (built from the YAML by `hil`)."""
+
+    parameters: CraneParameters
+    tau: Sequence[float]  # delay of subsystem q's own position, s (eq 28)
+    delay_gains: Sequence[Wave]  # h_q(t)
+    disturbances: Sequence[Wave]  # d_q(t)
+    step: float  # RK4 step, s
+    counts_per_unit: Sequence[float]  # per ENCODER_CHANNELS entry: counts per m or per rad
+    trolley_switches: tuple[float, float]  # positions (m) where the trolley's switches trip
+    slew_switches: tuple[float, float]  # angles (rad) where the slew switches trip
+    initial_state: Sequence[float] = (0.0,) * 8
+    disturbance_noise_std: float = 0.0  # white noise added to every d_q, m/s^2 or rad/s^2
+    seed: int = 0
+
+
+class SimulatedCrane:
+    """The nonlinear delayed crane of eqs (22)-(26) in the matrix form (28).
+
+    Voltages are held constant across a step (zero-order hold, as a DAC does). Delayed positions
+    x_{2q-1}(t - tau_q) come from one `DelayLine` per subsystem.
+    """
+
+    def __init__(self, config: PlantConfig):
+        for tau in config.tau:
+            if 0.0 < tau < config.step:
+                raise ValueError(f"delay {tau} s is shorter than the plant step {config.step} s")
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        c = self.config
+        self.t = 0.0
+        self._steps = 0
+        self.x = [float(v) for v in c.initial_state]
+        self.voltages = [0.0, 0.0]
+        self._delays = [DelayLine(tau, c.step) for tau in c.tau]
+        self._rng = np.random.default_rng(c.seed)
+        self._noise = [0.0] * 4
+        self._store_history()
+
+    def _store_history(self) -> None:
+        for q, line in enumerate(self._delays):
+            line.push(self.x[2 * q])
+
+    def apply(self, voltages) -> None:
+        """Set the motor voltages (V) held from now on: [trolley, slew]."""
+        self.voltages = [float(voltages[0]), float(voltages[1])]
+
+    def advance_to(self, t: float) -> None:
+        """Integrate up to time t (the last whole step at or before it; a remainder waits)."""
+        end_step = int(t / self.config.step + 1e-9)
+        while self._steps < end_step:
+            self._rk4_step()
+
+    def _rk4_step(self) -> None:
+        c = self.config
+        h = c.step
+        t, x = self.t, self.x
+        if c.disturbance_noise_std > 0.0:
+            self._noise = list(self._rng.normal(0.0, c.disturbance_noise_std, 4))
+        k1 = self._derivative(t, x)
+        k2 = self._derivative(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k1)])
+        k3 = self._derivative(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k2)])
+        k4 = self._derivative(t + h, [xi + h * ki for xi, ki in zip(x, k3)])
+        self.x = [xi + h / 6.0 * (a + 2.0 * b + 2.0 * cc + d)
+                  for xi, a, b, cc, d in zip(x, k1, k2, k3, k4)]
+        self._steps += 1
+        self.t = self._steps * h
+        self._store_history()
+
+    def _derivative(self, t: float, x: list[float]) -> list[float]:
+        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + h_q(t) x_{2q-1}(t - tau_q) + d_q(t)."""
+        c = self.config
+        u1, u2 = self.voltages
+        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(c.parameters, x[0], x[2], x[6])
+        delayed = [c.delay_gains[q](t) * self._delays[q].delayed(t) for q in range(4)]
+        d = [c.disturbances[q](t) + self._noise[q] for q in range(4)]
+        return [
+            x[1], f1 + g11 * u1 + delayed[0] + d[0],
+            x[3], f2 + g21 * u1 + g22 * u2 + delayed[1] + d[1],
+            x[5], f3 + g32 * u2 + delayed[2] + d[2],
+            x[7], f4 + g42 * u2 + delayed[3] + d[3],
+        ]
+
+    def truth(self) -> np.ndarray:
+        """The exact state, for logging and tests only."""
+        return np.array(self.x)
+
+    def encoder_counts(self) -> tuple[int, int, int, int, int]:
+        """Counts on (trolley, slew, cable, in-plane swing, out-of-plane swing)."""
+        cpu = self.config.counts_per_unit
+        x = self.x
+        positions = (x[0], x[4], self.config.parameters.L, x[2], x[6])
+        return tuple(int(round(v * k)) for v, k in zip(positions, cpu))
+
+    def limit_switches(self) -> tuple[bool, bool, bool, bool]:
+        """(trolley_min, trolley_max, slew_min, slew_max): a switch is pressed at or past its position."""
+        lo_t, hi_t = self.config.trolley_switches
+        lo_s, hi_s = self.config.slew_switches
+        return (self.x[0] <= lo_t, self.x[0] >= hi_t, self.x[4] <= lo_s, self.x[4] >= hi_s)

@@ -1,0 +1,76 @@
+"""The paper-style figures are written as real, decodable PNG files."""
+
+import numpy as np
+from matplotlib.image import imread
+from PIL import Image
+
+from hil.plot import DPI, FIGURE_SIZE_INCHES, plot_run, plot_runs
+
+# The synthetic-run helpers of the summary tests (pytest puts tests/ on sys.path).
+from test_summary import states, write_run
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+ALL_FIGURES = [
+    "fig4_x1.png",
+    "fig5_x5.png",
+    "fig6_x3.png",
+    "fig7_x7.png",
+    "fig8_u1.png",
+    "fig9_u2.png",
+]
+T = np.arange(2001) * 1e-3
+
+
+def response(t: np.ndarray, x1_target: float) -> np.ndarray:
+    return states(
+        t,
+        x1=x1_target * (1 - np.exp(-3 * t)),
+        x3=0.01 * np.exp(-t) * np.sin(8 * t),
+        x5=0.5 * (1 - np.exp(-3 * t)),
+        x7=0.005 * np.exp(-t) * np.sin(6 * t),
+    )
+
+
+def crane_run(path, x1_target: float = 0.06, with_command: bool = True):
+    u = np.column_stack([3 * np.exp(-T), -2 * np.exp(-2 * T)]) if with_command else None
+    target = states(T, x1=x1_target, x5=0.5)
+    return write_run(path, T, target, truth=response(T, x1_target), u=u)
+
+
+def png_title(path) -> str:
+    with Image.open(path) as image:
+        return image.text["Title"]
+
+
+def test_plot_run_writes_six_decodable_pngs(tmp_path):
+    paths = plot_run(crane_run(tmp_path / "run.mcap"), tmp_path / "figures")
+    assert [path.name for path in paths] == ALL_FIGURES
+    width, height = (round(inches * DPI) for inches in FIGURE_SIZE_INCHES)
+    for path in paths:
+        assert path.read_bytes()[:8] == PNG_SIGNATURE
+        assert imread(path).shape == (height, width, 4)
+
+
+def test_titles_follow_the_paper_with_the_target_from_the_log(tmp_path):
+    paths = plot_run(crane_run(tmp_path / "run.mcap"), tmp_path / "figures")
+    titles = {path.name: png_title(path) for path in paths}
+    assert titles["fig4_x1.png"] == "Fig. 4  x1 (trolley position) tracking 0.06 m"
+    assert titles["fig5_x5.png"] == "Fig. 5  x5 (slew angle) tracking 0.5 rad"
+    assert titles["fig9_u2.png"] == "Fig. 9  u2 (slew motor voltage)"
+
+
+def test_plot_runs_overlays_several_runs(tmp_path):
+    runs = {
+        "adaptive fuzzy (paper)": crane_run(tmp_path / "fuzzy.mcap"),
+        "LQR baseline": crane_run(tmp_path / "lqr.mcap", x1_target=0.08),
+    }
+    paths = plot_runs(runs, tmp_path / "figures")
+    assert [path.name for path in paths] == ALL_FIGURES
+    assert png_title(paths[0]).endswith("tracking 0.06 m")  # the first run's target
+
+
+def test_voltage_figures_are_skipped_without_commands(tmp_path):
+    outdir = tmp_path / "figures"
+    paths = plot_run(crane_run(tmp_path / "plant.mcap", with_command=False), outdir)
+    assert [path.name for path in paths] == ALL_FIGURES[:4]
+    assert sorted(p.name for p in outdir.iterdir()) == ALL_FIGURES[:4]

@@ -1,0 +1,209 @@
+"""Run metrics on synthetic logs whose answers are known in closed form."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hil.mcap_log import McapLog, RunLog, read_run
+from hil.summary import format_comparison, format_summary, settling_time, summarize
+
+# 10 s at 1 kHz, as the control loop logs it.
+T = np.arange(10001) * 1e-3
+
+SUMMARY_KEYS = {
+    "settle_x1_s", "settle_x5_s", "max_abs_x3", "max_abs_x7", "max_abs_u1",
+    "min_u2", "max_u2", "final_error", "iae_x1", "iae_x5", "control_energy",
+    "steps", "state_source",
+}  # fmt: skip
+
+
+def states(t: np.ndarray, **columns: np.ndarray | float) -> np.ndarray:
+    """An (n, 8) state matrix, zero except the named columns, e.g. states(t, x1=...)."""
+    x = np.zeros((len(t), 8))
+    for name, values in columns.items():
+        x[:, int(name[1:]) - 1] = values
+    return x
+
+
+def write_run(
+    path,
+    t: np.ndarray,
+    x_d: np.ndarray,
+    *,
+    truth: np.ndarray | None = None,
+    measured: np.ndarray | None = None,
+    u: np.ndarray | None = None,
+    reference_t: np.ndarray | None = None,
+) -> RunLog:
+    """Log a synthetic run (one row per sample) to ``path`` and read it back.
+
+    The reference is sampled at ``reference_t`` (default: ``t``).
+    """
+    with McapLog(path) as log:
+        for k, tk in enumerate(t):
+            if truth is not None:
+                log.write("/plant/truth", tk, {"t": tk, "x": truth[k]})
+            if measured is not None:
+                log.write("/crane/measurement", tk, _measurement(tk, measured[k]))
+            if u is not None:
+                log.write("/crane/command", tk, {"t": tk, "u_requested": u[k], "u_applied": u[k]})
+        for k, tk in enumerate(t if reference_t is None else reference_t):
+            log.write("/crane/reference", tk, {"t": tk, "x_d": x_d[k], "xdd_d": np.zeros(4)})
+    return read_run(path)
+
+
+def _measurement(t, x) -> dict:
+    counts = dict.fromkeys(("trolley", "slew", "cable", "swing_in_plane", "swing_out_of_plane"), 0)
+    switches = dict.fromkeys(("trolley_min", "trolley_max", "slew_min", "slew_max"), False)
+    return {"t": t, "counts": counts, "x": x, "limit_switches": switches}
+
+
+def exponential_states(t: np.ndarray) -> np.ndarray:
+    """First-order approach to x1 = 0.06 m and x5 = 0.5 rad with decaying swings."""
+    return states(
+        t,
+        x1=0.06 * (1 - np.exp(-t)),
+        x3=-0.02 * t * np.exp(-t),  # peak |x3| = 0.02/e at t = 1 s
+        x5=0.5 * (1 - np.exp(-2 * t)),
+        x7=0.01 * np.exp(-t),  # peak |x7| = 0.01 at t = 0
+    )
+
+
+TARGET = states(T, x1=0.06, x5=0.5)
+CONSTANT_U = np.tile([-1.0, 2.0], (len(T), 1))
+
+
+@pytest.fixture(scope="module")
+def exponential_run(tmp_path_factory) -> RunLog:
+    path = tmp_path_factory.mktemp("runs") / "exponential.mcap"
+    return write_run(path, T, TARGET, truth=exponential_states(T), u=CONSTANT_U)
+
+
+def test_summary_has_exactly_the_documented_keys_and_is_json(exponential_run):
+    summary = summarize(exponential_run)
+    assert set(summary) == SUMMARY_KEYS
+    assert json.loads(json.dumps(summary)) == summary
+
+
+def test_settling_times_of_first_order_responses(exponential_run):
+    summary = summarize(exponential_run)
+    # |x - target| = target * exp(-t / tau) enters the 2 % band at tau * ln 50.
+    assert summary["settle_x1_s"] == pytest.approx(math.log(50), abs=1e-3)
+    assert summary["settle_x5_s"] == pytest.approx(math.log(50) / 2, abs=1e-3)
+
+
+def test_error_integrals_peaks_and_final_error(exponential_run):
+    summary = summarize(exponential_run)
+    assert summary["iae_x1"] == pytest.approx(0.06 * (1 - math.exp(-10)), abs=1e-6)
+    assert summary["iae_x5"] == pytest.approx(0.25 * (1 - math.exp(-20)), abs=1e-6)
+    assert summary["max_abs_x3"] == pytest.approx(0.02 / math.e, rel=1e-9)
+    assert summary["max_abs_x7"] == pytest.approx(0.01, rel=1e-12)
+    expected_final = exponential_states(T)[-1] - TARGET[-1]
+    assert summary["final_error"] == pytest.approx(expected_final.tolist(), abs=1e-15)
+    assert summary["state_source"] == "truth"
+
+
+def test_voltage_metrics_of_a_constant_command(exponential_run):
+    summary = summarize(exponential_run)
+    # (1^2 + 2^2) V^2 over 10 s
+    assert summary["control_energy"] == pytest.approx(50.0, rel=1e-12)
+    assert summary["max_abs_u1"] == 1.0
+    assert summary["min_u2"] == summary["max_u2"] == 2.0
+    assert summary["steps"] == len(T)
+
+
+def test_a_response_outside_the_band_at_the_end_has_not_settled(tmp_path):
+    short_of_target = states(T, x1=0.054 * T / T[-1], x5=0.5)
+    run = write_run(tmp_path / "ramp.mcap", T, TARGET, truth=short_of_target, u=CONSTANT_U)
+    summary = summarize(run)
+    assert summary["settle_x1_s"] is None
+    assert summary["settle_x5_s"] == 0.0  # at its target from the start
+
+
+@pytest.mark.parametrize(
+    ("x", "target", "expected_index"),
+    [
+        ([0.0, 0.5, 0.99, 1.0], 1.0, 2),  # band 2 % of the 1.0 step
+        ([1.0, 1.03, 1.01, 1.0], 1.0, 2),  # no step: band 2 % of the target
+        ([0.0, 2e-3, 5e-4, 0.0], 0.0, 2),  # no step, zero target: band 1e-3
+        ([0.0, 0.99, 1.0, 1.0], 1.0, 1),
+        ([1.0, 1.0, 1.0], 1.0, 0),  # always inside
+        ([0.0, 1.0, 0.5], 1.0, None),  # last sample outside
+    ],
+)
+def test_settling_time_bands(x, target, expected_index):
+    t = np.arange(len(x)) * 0.1
+    expected = None if expected_index is None else t[expected_index]
+    assert settling_time(t, np.array(x), target) == expected
+
+
+def test_states_fall_back_to_the_measurement_without_truth(tmp_path):
+    run = write_run(tmp_path / "hw.mcap", T, TARGET, measured=exponential_states(T), u=CONSTANT_U)
+    summary = summarize(run)
+    assert summary["state_source"] == "measurement"
+    assert summary["settle_x1_s"] == pytest.approx(math.log(50), abs=1e-3)
+
+
+def test_truth_is_preferred_and_source_can_force_the_measurement(tmp_path):
+    truth = exponential_states(T)
+    measured = truth + states(T, x1=0.001)  # a 1 mm encoder offset
+    run = write_run(tmp_path / "both.mcap", T, TARGET, truth=truth, measured=measured, u=CONSTANT_U)
+    assert summarize(run)["state_source"] == "truth"
+    assert summarize(run, source="truth")["final_error"][0] == pytest.approx(-0.06 * math.exp(-10))
+    forced = summarize(run, source="measurement")
+    assert forced["state_source"] == "measurement"
+    assert forced["final_error"][0] == pytest.approx(0.001 - 0.06 * math.exp(-10))
+    with pytest.raises(ValueError, match="source"):
+        summarize(run, source="estimate")
+
+
+def test_a_log_without_commands_has_no_voltage_metrics(tmp_path):
+    run = write_run(tmp_path / "plant.mcap", T, TARGET, truth=exponential_states(T))
+    summary = summarize(run)
+    for key in ("max_abs_u1", "min_u2", "max_u2", "control_energy", "steps"):
+        assert summary[key] is None, key
+    assert summary["iae_x1"] == pytest.approx(0.06 * (1 - math.exp(-10)), abs=1e-6)
+
+
+def test_a_reference_on_a_coarser_time_base_is_interpolated(tmp_path):
+    reference_t = np.arange(1001) * 1e-2  # 100 Hz against 1 kHz states
+    ramp = states(reference_t, x1=0.006 * reference_t, x5=0.05 * reference_t)
+    lagging = states(T, x1=0.006 * T - 0.001, x5=0.05 * T + 0.002)
+    run = write_run(tmp_path / "ramp.mcap", T, ramp, truth=lagging, reference_t=reference_t)
+    summary = summarize(run)
+    assert summary["iae_x1"] == pytest.approx(0.001 * 10, rel=1e-9)
+    assert summary["iae_x5"] == pytest.approx(0.002 * 10, rel=1e-9)
+    assert summary["final_error"][0] == pytest.approx(-0.001, rel=1e-9)
+
+
+def test_format_summary_shows_units_and_not_settled(tmp_path):
+    short_of_target = states(T, x1=0.054 * T / T[-1], x5=0.5)
+    run = write_run(tmp_path / "short.mcap", T, TARGET, truth=short_of_target)
+    text = format_summary(summarize(run))
+    settle_x1 = next(line for line in text.splitlines() if "settling time x1" in line)
+    assert settle_x1.split()[-2:] == ["not", "settled"]
+    control_energy = next(line for line in text.splitlines() if "control energy" in line)
+    assert control_energy.split()[-3:] == ["V^2", "s", "-"]
+    for unit in (" s ", " m ", " rad ", " V "):
+        assert unit in text
+
+
+def test_format_comparison_aligns_one_column_per_run(exponential_run, tmp_path):
+    plant_only = write_run(tmp_path / "plant.mcap", T, TARGET, truth=exponential_states(T))
+    text = format_comparison(
+        {
+            "adaptive fuzzy (paper)": summarize(exponential_run),
+            "LQR baseline": summarize(plant_only),
+        }
+    )
+    lines = text.splitlines()
+    header = lines[0]
+    assert "adaptive fuzzy (paper)" in header and "LQR baseline" in header
+    for name in ("adaptive fuzzy (paper)", "LQR baseline"):
+        column = header.index(name)
+        for line in lines:
+            assert line[column - 2 : column] == "  " and line[column] != " ", line
+    steps = next(line for line in lines if line.startswith("control steps"))
+    assert steps.split()[-2:] == [str(len(T)), "-"]
