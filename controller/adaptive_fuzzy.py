@@ -102,6 +102,9 @@ class AdaptiveFuzzyController:
         self._W_transposed = self._W.T  # Fortran-ordered view, so BLAS updates W in place
         self._measure_headroom()
         self.vartheta = np.array(self.initial.vartheta, dtype=float)
+        # u_h + u_d = -(R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))) s: one matrix,
+        # kept in step with vartheta, so (44) and (46) cost one product per tick.
+        self._robust_matrix = self._robust_gain + self._vartheta_scale * self.vartheta
         self._estimates[:4] = self.initial.theta_f
         self._estimates[4:] = self.initial.G_hat.ravel()
 
@@ -132,13 +135,14 @@ class AdaptiveFuzzyController:
         s_and_Ke = self._s_and_Ke @ (x - x_d)
         s = s_and_Ke[:4]
         v0 = xdd_d - self.F_hat - s_and_Ke[4:]
-        switching = (d.kappa_f + d.kappa_g * np.abs(v0)) * _switch(s, d.boundary_layer)
-        robust = self._robust_gain @ s + self._vartheta_scale * (self.vartheta @ s)
-        # u_h (44) and u_d (46) are `robust`, u_s (45) is `switching`
-        v = v0 - robust - self._switch_scale * switching
-        u = _left_pseudo_inverse_apply(self.G_hat, v)
+        u_s = (-self._switch_scale * (d.kappa_f + d.kappa_g * np.abs(v0))
+               * _switch(s, d.boundary_layer))  # (45)
+        u_h_plus_u_d = -(self._robust_matrix @ s)  # (44) + (46)
+        u = _left_pseudo_inverse_apply(self.G_hat, v0 + u_h_plus_u_d + u_s)  # (41)
 
-        self.vartheta += np.multiply.outer(self._vartheta_rate @ s * dt, s)  # (48)
+        step = np.multiply.outer(self._vartheta_rate @ s * dt, s)  # (48)
+        self.vartheta += step
+        self._robust_matrix += self._vartheta_scale * step
         self._adapt(xi, s, u, dt)
         return u
 

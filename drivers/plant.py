@@ -28,11 +28,35 @@ class Wave:
     wave: str = "sin"  # "sin" or "cos"
     decay: float = 0.0
 
-    def __call__(self, t: float) -> float:
-        if self.amplitude == 0.0:
-            return 0.0
-        carrier = math.sin(self.omega * t) if self.wave == "sin" else math.cos(self.omega * t)
-        return self.amplitude * carrier * math.exp(-self.decay * t)
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        carrier = np.sin(self.omega * t) if self.wave == "sin" else np.cos(self.omega * t)
+        return self.amplitude * carrier * np.exp(-self.decay * t)
+
+
+class WaveTable:
+    """h_q(t) and d_q(t) on the grid of RK4 stage times, t = i h/2, a block at a time.
+
+    RK4 needs the eight waves at t, t + h/2 and t + h of every step; tabulating them with
+    numpy costs a fraction of evaluating 24 sines and exponentials per step in Python.
+    """
+
+    _BLOCK = 4096
+
+    def __init__(self, delay_gains: Sequence[Wave], disturbances: Sequence[Wave], step: float):
+        self._waves = tuple(delay_gains) + tuple(disturbances)
+        self._half_step = 0.5 * step
+        self._first = 0
+        self._rows: list[list[float]] = []
+
+    def at(self, i: int) -> list[float]:
+        """[h_1..h_4, d_1..d_4] at t = i h/2."""
+        offset = i - self._first
+        if not 0 <= offset < len(self._rows):
+            self._first = i
+            t = (i + np.arange(self._BLOCK)) * self._half_step
+            self._rows = np.column_stack([wave(t) for wave in self._waves]).tolist()
+            offset = 0
+        return self._rows[offset]
 
 
 class DelayLine:
@@ -107,9 +131,11 @@ class SimulatedCrane:
         self.x = [float(v) for v in c.initial_state]
         self.voltages = [0.0, 0.0]
         self._delays = [DelayLine(tau, c.step) for tau in c.tau]
+        self._waves = WaveTable(c.delay_gains, c.disturbances, c.step)
         self._rng = np.random.default_rng(c.seed)
         self._noise = [0.0] * 4
         self._store_history()
+        self._w_now = self._exogenous(0)
 
     def _store_history(self) -> None:
         for q, line in enumerate(self._delays):
@@ -126,33 +152,44 @@ class SimulatedCrane:
             self._rk4_step()
 
     def _rk4_step(self) -> None:
-        c = self.config
-        h = c.step
-        t, x = self.t, self.x
-        if c.disturbance_noise_std > 0.0:
-            self._noise = list(self._rng.normal(0.0, c.disturbance_noise_std, 4))
-        k1 = self._derivative(t, x)
-        k2 = self._derivative(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k1)])
-        k3 = self._derivative(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k2)])
-        k4 = self._derivative(t + h, [xi + h * ki for xi, ki in zip(x, k3)])
-        self.x = [xi + h / 6.0 * (a + 2.0 * b + 2.0 * cc + d)
-                  for xi, a, b, cc, d in zip(x, k1, k2, k3, k4)]
+        h = self.config.step
+        x, k = self.x, self._steps
+        # Exogenous terms at t, t + h/2 (for k2 and k3) and t + h. With tau >= h the delayed
+        # positions they read are in the history already, so t + h's serve the next step too.
+        w1 = self._w_now
+        w2 = self._exogenous(2 * k + 1)
+        w4 = self._exogenous(2 * k + 2)
+        if self.config.disturbance_noise_std > 0.0:
+            self._noise = self._rng.normal(0.0, self.config.disturbance_noise_std, 4).tolist()
+        half = 0.5 * h
+        k1 = self._derivative(x, w1)
+        k2 = self._derivative([a + half * b for a, b in zip(x, k1)], w2)
+        k3 = self._derivative([a + half * b for a, b in zip(x, k2)], w2)
+        k4 = self._derivative([a + h * b for a, b in zip(x, k3)], w4)
+        sixth = h / 6.0
+        self.x = [a + sixth * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
         self._steps += 1
         self.t = self._steps * h
         self._store_history()
+        self._w_now = w4
 
-    def _derivative(self, t: float, x: list[float]) -> list[float]:
-        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + h_q(t) x_{2q-1}(t - tau_q) + d_q(t)."""
-        c = self.config
+    def _exogenous(self, half_steps: int) -> list[float]:
+        """h_q(t) x_{2q-1}(t - tau_q) + d_q(t), q = 1..4, at t = half_steps * h/2."""
+        t = half_steps * 0.5 * self.config.step
+        waves = self._waves.at(half_steps)
+        lines = self._delays
+        return [waves[q] * lines[q].delayed(t) + waves[4 + q] for q in range(4)]
+
+    def _derivative(self, x: list[float], w: list[float]) -> list[float]:
+        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + w_q + noise_q, w_q the exogenous terms."""
         u1, u2 = self.voltages
-        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(c.parameters, x[0], x[2], x[6])
-        delayed = [c.delay_gains[q](t) * self._delays[q].delayed(t) for q in range(4)]
-        d = [c.disturbances[q](t) + self._noise[q] for q in range(4)]
+        n = self._noise
+        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(self.config.parameters, x[0], x[2], x[6])
         return [
-            x[1], f1 + g11 * u1 + delayed[0] + d[0],
-            x[3], f2 + g21 * u1 + g22 * u2 + delayed[1] + d[1],
-            x[5], f3 + g32 * u2 + delayed[2] + d[2],
-            x[7], f4 + g42 * u2 + delayed[3] + d[3],
+            x[1], f1 + g11 * u1 + w[0] + n[0],
+            x[3], f2 + g21 * u1 + g22 * u2 + w[1] + n[1],
+            x[5], f3 + g32 * u2 + w[2] + n[2],
+            x[7], f4 + g42 * u2 + w[3] + n[3],
         ]
 
     def truth(self) -> np.ndarray:

@@ -1,0 +1,26 @@
+"""The comparison baseline: LQR on the crane linearised at the target.
+
+u = u_eq - K_lqr (x - x_d), K_lqr = R^-1 B^T S with S from the continuous algebraic Riccati
+equation of (A, B, Q, R). The linearisation (A, B) is the plant's and comes from the caller:
+the controller package does not know the crane model.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+
+class LQRController:
+    """u = controller.step(x_hat, x_d, xdd_d, dt), the same call as the adaptive law."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                 u_equilibrium: np.ndarray | None = None):
+        S = solve_continuous_are(A, B, Q, R)
+        self.gain = np.linalg.solve(R, B.T @ S)
+        self.u_equilibrium = np.zeros(B.shape[1]) if u_equilibrium is None else np.asarray(u_equilibrium)
+
+    def reset(self) -> None:
+        """Nothing adapts; present so the runtime restarts every controller the same way."""
+
+    def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
+        return self.u_equilibrium - self.gain @ (x - x_d)

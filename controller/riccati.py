@@ -1,0 +1,52 @@
+"""P for the control law: the Riccati-like inequality (47), solved or checked.
+
+    P A + A^T P + Q + P B (2/rho^2 I - R^-1) B^T P + nu I <= 0                     (47)
+
+with A = diag(A_q), A_q = [[0, 1], [-K_q1, -K_q2]], B = diag([0, 1]^T). Taken as an equality
+this is a continuous algebraic Riccati equation with input weight R_eff = (R^-1 - 2/rho^2 I)^-1
+(positive definite exactly when Remark 2's condition (64), rho^2 I > 2R, holds) and state
+weight Q + nu I; `solve_p` solves it. `riccati_lhs` evaluates the left side of (47) for any P,
+so the printed P can be checked: (47) holds where the largest eigenvalue is <= 0.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+
+def closed_loop_matrices(K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A = diag(A_q) (8x8) with A_q = A_oq - B_q K_q, and B = diag([0, 1]^T) (8x4), eq (40)."""
+    A = np.zeros((8, 8))
+    B = np.zeros((8, 4))
+    for q in range(4):
+        A[2 * q, 2 * q + 1] = 1.0
+        A[2 * q + 1, 2 * q: 2 * q + 2] = -np.asarray(K[q])
+        B[2 * q + 1, q] = 1.0
+    return A, B
+
+
+def effective_input_weight(R: np.ndarray, rho: float) -> np.ndarray:
+    """R_eff = (R^-1 - 2/rho^2 I)^-1; raises ValueError unless (64) rho^2 I > 2R holds."""
+    M = np.linalg.inv(R) - 2.0 / rho**2 * np.eye(len(R))
+    if np.linalg.eigvalsh(0.5 * (M + M.T)).min() <= 0.0:
+        raise ValueError(f"rho = {rho} violates Remark 2 (64): rho^2 I must exceed 2 R")
+    return np.linalg.inv(M)
+
+
+def solve_p(K: np.ndarray, Q: np.ndarray, R: np.ndarray, rho: float, nu: float) -> np.ndarray:
+    """The P (8x8) that makes (47) an equality, from scipy's CARE solver."""
+    A, B = closed_loop_matrices(K)
+    P = solve_continuous_are(A, B, Q + nu * np.eye(8), effective_input_weight(R, rho))
+    return 0.5 * (P + P.T)
+
+
+def riccati_lhs(P, K, Q, R, rho: float, nu: float) -> np.ndarray:
+    """The left side of (47) for a given P."""
+    A, B = closed_loop_matrices(K)
+    middle = 2.0 / rho**2 * np.eye(len(R)) - np.linalg.inv(R)
+    return P @ A + A.T @ P + Q + P @ B @ middle @ B.T @ P + nu * np.eye(8)
+
+
+def block_max_eigenvalues(M: np.ndarray) -> list[float]:
+    """Largest eigenvalue of each 2x2 diagonal block (subsystem q) of a symmetric 8x8 matrix."""
+    return [float(np.linalg.eigvalsh(M[2 * q: 2 * q + 2, 2 * q: 2 * q + 2]).max()) for q in range(4)]

@@ -1,0 +1,125 @@
+"""From a validated `Config` to the objects of one run: plant, sensing, reference, controller.
+
+This is the one place that turns the YAML's vocabulary (scalars times identity, printed P
+blocks, rule lists) into the plain arrays the controller and the plant take.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import block_diag
+
+from controller.adaptive_fuzzy import AdaptiveFuzzyController, AdaptiveFuzzyDesign, InitialEstimates
+from controller.fuzzy import FuzzyBasis, GaussianSets
+from controller.lqr import LQRController
+from controller.reference import QuinticReference, StepReference
+from controller.riccati import block_max_eigenvalues, riccati_lhs, solve_p
+from drivers.crane_model import CraneParameters, linearize
+from drivers.plant import ENCODER_CHANNELS, PlantConfig, Wave
+from hil.config import STATE_NAMES, AdaptiveFuzzySection, Config
+from hil.safety import SafetyLayer
+from hil.sensing import Sensing
+
+
+def crane_parameters(config: Config) -> CraneParameters:
+    return CraneParameters(**config.plant.parameters.model_dump())
+
+
+def plant_config(config: Config) -> PlantConfig:
+    plant = config.plant
+    return PlantConfig(
+        parameters=crane_parameters(config),
+        tau=tuple(plant.delay_s),
+        delay_gains=tuple(Wave(**w.model_dump()) for w in plant.delay_gain),
+        disturbances=tuple(Wave(**w.model_dump()) for w in plant.disturbance),
+        step=plant.integration_step_s,
+        counts_per_unit=counts_per_unit(config),
+        trolley_switches=tuple(config.limit_switches.trolley_m),
+        slew_switches=tuple(config.limit_switches.slew_rad),
+        initial_state=tuple(plant.initial_state),
+        disturbance_noise_std=plant.disturbance_noise_std,
+        seed=plant.seed,
+    )
+
+
+def counts_per_unit(config: Config) -> tuple[float, ...]:
+    return tuple(getattr(config.encoders, name) for name in ENCODER_CHANNELS)
+
+
+def sensing(config: Config) -> Sensing:
+    return Sensing(counts_per_unit(config), config.sensing.velocity_cutoff_hz)
+
+
+def safety(config: Config) -> SafetyLayer:
+    return SafetyLayer(config.safety.voltage_limit_v)
+
+
+def reference(config: Config):
+    ref = config.reference
+    targets = np.array(ref.targets)
+    if ref.kind == "step":
+        return StepReference(targets)
+    start = np.array(config.plant.initial_state)[0::2]
+    return QuinticReference(start, targets, ref.duration_s)
+
+
+def riccati_weights(section: AdaptiveFuzzySection):
+    """K, Q, R of (47) as arrays."""
+    K = np.array(section.K)
+    Q = section.Q * np.eye(8)
+    R = section.R_over_rho_squared * section.rho**2 * np.eye(4)
+    return K, Q, R
+
+
+def p_matrix(section: AdaptiveFuzzySection) -> np.ndarray:
+    """The P in use: Section IV's printed blocks, or (47) solved as an equality."""
+    if section.P == "printed":
+        return block_diag(*[np.array(block) for block in section.P_printed])
+    K, Q, R = riccati_weights(section)
+    return solve_p(K, Q, R, section.rho, section.nu)
+
+
+def riccati_check(section: AdaptiveFuzzySection) -> list[float]:
+    """Largest eigenvalue of the left side of (47) per block for the P in use (<= 0: holds)."""
+    K, Q, R = riccati_weights(section)
+    return block_max_eigenvalues(riccati_lhs(p_matrix(section), K, Q, R, section.rho, section.nu))
+
+
+def fuzzy_basis(section: AdaptiveFuzzySection) -> FuzzyBasis:
+    return FuzzyBasis([
+        GaussianSets(STATE_NAMES.index(name), np.array(sets.centres),
+                     np.full(len(sets.centres), sets.width))
+        for name, sets in sorted(section.rules.items())
+    ])
+
+
+def adaptive_fuzzy_controller(config: Config) -> AdaptiveFuzzyController:
+    section = config.adaptive_fuzzy
+    K, _, R = riccati_weights(section)
+    projection = section.projection
+    design = AdaptiveFuzzyDesign(
+        K=K, P=p_matrix(section), R=R, Gamma=section.Gamma * np.eye(4),
+        kappa_f=section.kappa_f, kappa_g=section.kappa_g, nu=section.nu,
+        gamma_f=section.gamma_f, gamma_g=section.gamma_g, boundary_layer=section.boundary_layer,
+        alpha_f=projection.alpha_f, sigma_f=projection.sigma_f,
+        G_lower=np.array(projection.G_lower), G_upper=np.array(projection.G_upper),
+        sigma_g=projection.sigma_g,
+    )
+    initial = InitialEstimates(
+        theta_f=np.full(4, section.initial.theta_f),
+        G_hat=np.array(section.initial.G_hat),
+        vartheta=section.initial.vartheta * np.eye(4),
+    )
+    return AdaptiveFuzzyController(fuzzy_basis(section), design, initial)
+
+
+def lqr_controller(config: Config) -> LQRController:
+    """LQR on the delay- and disturbance-free plant linearised at the target (u = 0 holds it)."""
+    target = np.zeros(8)
+    target[0::2] = config.reference.targets
+    A, B = linearize(crane_parameters(config), target, np.zeros(2))
+    return LQRController(A, B, np.diag(config.lqr.Q_diag), np.diag(config.lqr.R_diag))
+
+
+def controller(config: Config, kind: str | None = None):
+    kind = kind or config.controller
+    return adaptive_fuzzy_controller(config) if kind == "adaptive_fuzzy" else lqr_controller(config)
