@@ -213,8 +213,20 @@ class Config(_Strict):
 
 
 def load_config(path: str | Path) -> Config:
-    """Read and validate a YAML config; raise ConfigError with file, key and problem."""
+    """Read and validate a YAML config; raise ConfigError with file, key and problem.
+
+    A file may start from another with `extends: other.yaml` (relative to itself): mappings
+    merge key by key, anything else (numbers, lists) replaces the base's value.
+    """
     path = Path(path)
+    data = _read_with_bases(path, seen=())
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(_describe(path, error)) from None
+
+
+def _read_with_bases(path: Path, seen: tuple[Path, ...]) -> dict:
     try:
         text = path.read_text()
     except OSError as error:
@@ -225,10 +237,25 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(f"{path}: not valid YAML: {error}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys at the top level")
-    try:
-        return Config.model_validate(data)
-    except ValidationError as error:
-        raise ConfigError(_describe(path, error)) from None
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str):
+        raise ConfigError(f"{path}: extends: expected a file name")
+    base_path = (path.parent / base_name).resolve()
+    if base_path in seen:
+        raise ConfigError(f"{path}: extends: {base_name} extends itself")
+    return _merged(_read_with_bases(base_path, seen + (path.resolve(),)), data)
+
+
+def _merged(base: dict, changes: dict) -> dict:
+    merged = dict(base)
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            merged[key] = _merged(base[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 def _describe(path: Path, error: ValidationError) -> str:
