@@ -81,13 +81,15 @@ adaptive_fuzzy:
   gamma_g: 0.01                # (50)
   boundary_layer: 0.0          # [project] phi of sat(s/phi) in (45); 0 is the paper's sgn(s)
   # [project] The rule layout, eqs (31)-(34). The paper gives N = 1250 rules (Theta_f has 5000 =
-  # 4 x 1250 entries) but not the sets. A full grid of Gaussian sets, mu = exp(-((x-c)/w)^2),
-  # on the inputs f and g depend on (x1, x3, x7, eqs (23)-(25)) plus the slew angle x5, whose
-  # range the task sweeps: 10 x 5 x 5 x 5 = 1250. Inputs not listed have a single set.
+  # 4 x 1250 entries) but not the sets. Here: a full grid of Gaussian sets, mu = exp(-((x-c)/w)^2),
+  # on the three inputs that f and g depend on (x1, x3, x7: eqs (23)-(25)), 25 x 10 x 5 = 1250,
+  # neighbouring sets one width apart, spanning the task's range. Inputs not listed have a
+  # single set, which drops out of (34).
   rules:
-    x1: {centres: [-0.05, -0.03, -0.01, 0.01, 0.03, 0.05, 0.07, 0.09, 0.11, 0.13], width: 0.02}
-    x3: {centres: [-0.1, -0.05, 0.0, 0.05, 0.1], width: 0.05}
-    x5: {centres: [0.0, 0.2, 0.4, 0.6, 0.8], width: 0.2}
+    x1: {centres: [-0.06, -0.0525, -0.045, -0.0375, -0.03, -0.0225, -0.015, -0.0075, 0.0, 0.0075,
+                   0.015, 0.0225, 0.03, 0.0375, 0.045, 0.0525, 0.06, 0.0675, 0.075, 0.0825, 0.09,
+                   0.0975, 0.105, 0.1125, 0.12], width: 0.0075}
+    x3: {centres: [-0.09, -0.07, -0.05, -0.03, -0.01, 0.01, 0.03, 0.05, 0.07, 0.09], width: 0.02}
     x7: {centres: [-0.2, -0.1, 0.0, 0.1, 0.2], width: 0.1}
   initial:                     # Section IV
     theta_f: 0.05              # Theta_f(0) = 0.05, all 5000 entries

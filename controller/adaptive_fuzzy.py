@@ -87,6 +87,7 @@ class AdaptiveFuzzyController:
         self._upper = d.G_upper.ravel()
         self._vartheta_rate = d.Gamma / (2.0 * d.nu)  # (48)
         self._rates = np.empty(12)
+        self._rates_f = self._rates[:4]
         self._rates_g = self._rates[4:].reshape(4, 2)
         self._estimates = np.empty(12)
         self.F_hat = self._estimates[:4]
@@ -135,8 +136,8 @@ class AdaptiveFuzzyController:
         s_and_Ke = self._s_and_Ke @ (x - x_d)
         s = s_and_Ke[:4]
         v0 = xdd_d - self.F_hat - s_and_Ke[4:]
-        u_s = (-self._switch_scale * (d.kappa_f + d.kappa_g * np.abs(v0))
-               * _switch(s, d.boundary_layer))  # (45)
+        switch = np.sign(s) if d.boundary_layer == 0.0 else np.clip(s / d.boundary_layer, -1.0, 1.0)
+        u_s = -self._switch_scale * (d.kappa_f + d.kappa_g * np.abs(v0)) * switch  # (45)
         u_h_plus_u_d = -(self._robust_matrix @ s)  # (44) + (46)
         u = _left_pseudo_inverse_apply(self.G_hat, v0 + u_h_plus_u_d + u_s)  # (41)
 
@@ -150,7 +151,7 @@ class AdaptiveFuzzyController:
         """One Euler step of (49)-(50) with the projections (62)-(63)."""
         d = self.design
         rates = self._rates
-        np.multiply(s, d.gamma_f * dt, out=rates[:4])
+        np.multiply(s, d.gamma_f * dt, out=self._rates_f)
         np.multiply.outer(s * (d.gamma_g * dt), u, out=self._rates_g)
 
         theta_f = self._W[:4].ravel()
@@ -196,13 +197,6 @@ class AdaptiveFuzzyController:
     def _measure_headroom(self) -> None:
         theta_g = self._W[4:]
         self._headroom = np.minimum(self._upper - theta_g.max(axis=1), theta_g.min(axis=1) - self._lower)
-
-
-def _switch(s: np.ndarray, phi: float) -> np.ndarray:
-    """sgn(s) for phi = 0 (the paper's (45)), else the boundary layer sat(s / phi)."""
-    if phi == 0.0:
-        return np.sign(s)
-    return np.clip(s / phi, -1.0, 1.0)
 
 
 def _left_pseudo_inverse_apply(G: np.ndarray, v: np.ndarray) -> np.ndarray:

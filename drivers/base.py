@@ -6,8 +6,7 @@ read -> (sensing, controller, safety in `hil/`) -> write.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -20,9 +19,8 @@ class DriverError(RuntimeError):
     """The hardware (or its stand-in) failed; the runtime takes its fault path."""
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
-    """One sample of the rig's sensors."""
+class Measurement(NamedTuple):
+    """One sample of the rig's sensors (a tuple: one is made every tick)."""
 
     t: float  # the driver's sample time, s from open()
     counts: tuple[int, int, int, int, int]  # encoder counts, in ENCODER_CHANNELS order

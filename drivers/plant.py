@@ -59,38 +59,42 @@ class WaveTable:
         return self._rows[offset]
 
 
-class DelayLine:
-    """Past values of one signal on a uniform time grid, read back by linear interpolation.
+class DelayedPositions:
+    """x_{2q-1}(t - tau_q) of the four subsystems, from a ring buffer of past positions.
 
-    Holds x(k h) for the last `tau / h + 2` steps; before t = 0 the history is phi(t) = 0, the
-    paper's initial function.
+    Positions are stored once per step (t = k h) and read at RK4 stage times (t = i h/2) by
+    linear interpolation. Before t = 0 the history is phi(t) = 0, the paper's initial function;
+    a read a hair past the newest sample (tau = 0, or rounding) holds the newest.
     """
 
-    def __init__(self, tau: float, step: float):
-        self.tau = tau
+    def __init__(self, tau: Sequence[float], step: float):
+        self.tau = tuple(tau)
         self.step = step
-        self._size = int(math.ceil(tau / step)) + 2
-        self._values = [0.0] * self._size
-        self._newest = -1  # index k of the newest stored sample x(k h)
+        self._size = int(math.ceil(max(self.tau) / step)) + 2
+        self._ring: list[Sequence[float]] = [(0.0, 0.0, 0.0, 0.0)] * self._size
+        self._newest = -1  # k of the newest stored sample x(k h)
 
-    def push(self, value: float) -> None:
-        """Store x at the next grid time (k h, k = 0, 1, ...)."""
+    def push(self, positions: Sequence[float]) -> None:
+        """Store [x1, x3, x5, x7] at the next grid time (k h, k = 0, 1, ...)."""
         self._newest += 1
-        self._values[self._newest % self._size] = value
+        self._ring[self._newest % self._size] = positions
 
-    def delayed(self, t: float) -> float:
-        """x(t - tau), t no later than one step after the newest sample."""
-        when = (t - self.tau) / self.step
-        if when < 0.0:
-            return 0.0
-        k = int(when)
-        frac = when - k
-        # Rounding can put `when` a hair past the newest sample: hold the newest value.
-        if k >= self._newest:
-            return self._values[self._newest % self._size]
-        a = self._values[k % self._size]
-        b = self._values[(k + 1) % self._size]
-        return a + frac * (b - a)
+    def at(self, t: float) -> list[float]:
+        """[x1(t - tau_1), x3(t - tau_2), x5(t - tau_3), x7(t - tau_4)]."""
+        ring, size, newest = self._ring, self._size, self._newest
+        delayed = []
+        for q, tau in enumerate(self.tau):
+            when = (t - tau) / self.step
+            if when < 0.0:
+                delayed.append(0.0)
+                continue
+            k = int(when)
+            if k >= newest:
+                delayed.append(ring[newest % size][q])
+                continue
+            a = ring[k % size][q]
+            delayed.append(a + (when - k) * (ring[(k + 1) % size][q] - a))
+        return delayed
 
 
 @dataclass(frozen=True)
@@ -114,7 +118,7 @@ class SimulatedCrane:
     """The nonlinear delayed crane of eqs (22)-(26) in the matrix form (28).
 
     Voltages are held constant across a step (zero-order hold, as a DAC does). Delayed positions
-    x_{2q-1}(t - tau_q) come from one `DelayLine` per subsystem.
+    x_{2q-1}(t - tau_q) come from `DelayedPositions`.
     """
 
     def __init__(self, config: PlantConfig):
@@ -122,6 +126,7 @@ class SimulatedCrane:
             if 0.0 < tau < config.step:
                 raise ValueError(f"delay {tau} s is shorter than the plant step {config.step} s")
         self.config = config
+        self._parameters = config.parameters
         self.reset()
 
     def reset(self) -> None:
@@ -130,16 +135,14 @@ class SimulatedCrane:
         self._steps = 0
         self.x = [float(v) for v in c.initial_state]
         self.voltages = [0.0, 0.0]
-        self._delays = [DelayLine(tau, c.step) for tau in c.tau]
+        self._history = DelayedPositions(c.tau, c.step)
         self._waves = WaveTable(c.delay_gains, c.disturbances, c.step)
         self._rng = np.random.default_rng(c.seed)
-        self._noise = [0.0] * 4
         self._store_history()
         self._w_now = self._exogenous(0)
 
     def _store_history(self) -> None:
-        for q, line in enumerate(self._delays):
-            line.push(self.x[2 * q])
+        self._history.push(self.x[0::2])
 
     def apply(self, voltages) -> None:
         """Set the motor voltages (V) held from now on: [trolley, slew]."""
@@ -159,8 +162,10 @@ class SimulatedCrane:
         w1 = self._w_now
         w2 = self._exogenous(2 * k + 1)
         w4 = self._exogenous(2 * k + 2)
+        self._w_now = w4
         if self.config.disturbance_noise_std > 0.0:
-            self._noise = self._rng.normal(0.0, self.config.disturbance_noise_std, 4).tolist()
+            noise = self._rng.normal(0.0, self.config.disturbance_noise_std, 4).tolist()
+            w1, w2, w4 = ([a + b for a, b in zip(w, noise)] for w in (w1, w2, w4))
         half = 0.5 * h
         k1 = self._derivative(x, w1)
         k2 = self._derivative([a + half * b for a, b in zip(x, k1)], w2)
@@ -171,25 +176,22 @@ class SimulatedCrane:
         self._steps += 1
         self.t = self._steps * h
         self._store_history()
-        self._w_now = w4
 
     def _exogenous(self, half_steps: int) -> list[float]:
         """h_q(t) x_{2q-1}(t - tau_q) + d_q(t), q = 1..4, at t = half_steps * h/2."""
-        t = half_steps * 0.5 * self.config.step
         waves = self._waves.at(half_steps)
-        lines = self._delays
-        return [waves[q] * lines[q].delayed(t) + waves[4 + q] for q in range(4)]
+        delayed = self._history.at(half_steps * 0.5 * self.config.step)
+        return [waves[q] * delayed[q] + waves[4 + q] for q in range(4)]
 
     def _derivative(self, x: list[float], w: list[float]) -> list[float]:
-        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + w_q + noise_q, w_q the exogenous terms."""
+        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + w_q, w_q the exogenous terms (and noise)."""
         u1, u2 = self.voltages
-        n = self._noise
-        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(self.config.parameters, x[0], x[2], x[6])
+        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(self._parameters, x[0], x[2], x[6])
         return [
-            x[1], f1 + g11 * u1 + w[0] + n[0],
-            x[3], f2 + g21 * u1 + g22 * u2 + w[1] + n[1],
-            x[5], f3 + g32 * u2 + w[2] + n[2],
-            x[7], f4 + g42 * u2 + w[3] + n[3],
+            x[1], f1 + g11 * u1 + w[0],
+            x[3], f2 + g21 * u1 + g22 * u2 + w[1],
+            x[5], f3 + g32 * u2 + w[2],
+            x[7], f4 + g42 * u2 + w[3],
         ]
 
     def truth(self) -> np.ndarray:
@@ -201,7 +203,7 @@ class SimulatedCrane:
         cpu = self.config.counts_per_unit
         x = self.x
         positions = (x[0], x[4], self.config.parameters.L, x[2], x[6])
-        return tuple(int(round(v * k)) for v, k in zip(positions, cpu))
+        return tuple([round(v * k) for v, k in zip(positions, cpu)])
 
     def limit_switches(self) -> tuple[bool, bool, bool, bool]:
         """(trolley_min, trolley_max, slew_min, slew_max): a switch is pressed at or past its position."""

@@ -39,6 +39,7 @@ class ControlLoop:
     async def run_lockstep(self, duration_s: float, on_second=None) -> RunResult:
         """Run for duration_s of simulated time, one plant period per tick."""
         steps = int(round(duration_s / self.period_s))
+        ticks_per_second = max(1, int(round(1.0 / self.period_s)))
         fault = None
         k = 0
         t = 0.0
@@ -49,7 +50,7 @@ class ControlLoop:
             for k in range(steps):
                 t = k * self.period_s
                 await self._tick(t, self.period_s)
-                if on_second is not None and k % int(round(1.0 / self.period_s)) == 0:
+                if on_second is not None and k % ticks_per_second == 0:
                     on_second(t)
             k = steps
         except Exception as error:  # one fault path for every cause, see module docstring

@@ -1,0 +1,91 @@
+"""One controller step at N = 1250 rules: median and p99 over 10,000 steps, and the oracle.
+
+    python benchmarks/bench_controller.py [CONFIG]
+
+The states replayed are the paper scenario's own (from a lockstep run), so the rules that fire
+are the ones that fire in use. BLAS is held to one thread, as the runtime holds it. The
+per-equation oracle (tests/oracle.py) runs a few hundred of the same steps in the same process,
+and the ratio of the two medians is printed beside their largest difference in u.
+"""
+from __future__ import annotations
+
+import asyncio
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drivers.sim import SimulatedDriver  # noqa: E402
+from hil import build  # noqa: E402
+from hil.config import load_config  # noqa: E402
+from hil.loop import ControlLoop  # noqa: E402
+from tests.oracle import OracleController  # noqa: E402
+
+STEPS = 10_000
+ORACLE_STEPS = 200
+
+
+def recorded_states(config, steps: int) -> np.ndarray:
+    """x_hat of the first `steps` ticks of the config's closed loop."""
+    states = []
+
+    class Recording:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def reset(self):
+            self.inner.reset()
+
+        def step(self, x, x_d, xdd_d, dt):
+            states.append(x.copy())
+            return self.inner.step(x, x_d, xdd_d, dt)
+
+    period = config.control_period_s
+    loop = ControlLoop(SimulatedDriver(build.plant_config(config), period), build.sensing(config),
+                       build.reference(config), Recording(build.controller(config)),
+                       build.safety(config), period)
+    asyncio.run(loop.run_lockstep(steps * period))
+    return np.array(states)
+
+
+def time_steps(controller, states, x_d, xdd_d, dt) -> tuple[np.ndarray, list[np.ndarray]]:
+    clock = time.perf_counter_ns
+    elapsed = np.empty(len(states))
+    outputs = []
+    for k, x in enumerate(states):
+        start = clock()
+        u = controller.step(x, x_d, xdd_d, dt)
+        elapsed[k] = clock() - start
+        outputs.append(np.array(u))
+    return elapsed / 1e3, outputs
+
+
+def main() -> None:
+    config = load_config(sys.argv[1] if len(sys.argv) > 1 else "configs/paper.yaml")
+    dt = config.control_period_s
+    with threadpool_limits(limits=1):
+        states = recorded_states(config, STEPS)
+        x_d, xdd_d = build.reference(config)(0.0)
+        fast = build.adaptive_fuzzy_controller(config)
+        fast_us, fast_u = time_steps(fast, states, x_d, xdd_d, dt)
+
+        fresh = build.adaptive_fuzzy_controller(config)
+        sets = [(s.input_index, s.centres, s.widths) for s in fresh.basis.sets]
+        oracle = OracleController(sets, fresh.design, fresh.initial)
+        oracle_us, oracle_u = time_steps(oracle, states[:ORACLE_STEPS], x_d, xdd_d, dt)
+    difference = max(float(np.abs(a - b).max()) for a, b in zip(fast_u, oracle_u))
+
+    print(f"config {config.name}: N = {fast.basis.n_rules} rules, {STEPS} steps, 1 BLAS thread")
+    print(f"fast step:   median {np.median(fast_us):7.1f} us   p99 {np.percentile(fast_us, 99):7.1f} us"
+          f"   max {fast_us.max():8.1f} us")
+    print(f"oracle step: median {np.median(oracle_us):7.1f} us   ({ORACLE_STEPS} steps)")
+    print(f"oracle / fast median: {np.median(oracle_us) / np.median(fast_us):.0f}x;"
+          f" largest |u_fast - u_oracle| over {ORACLE_STEPS} steps: {difference:.2e} V")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""The fast controller against the per-equation oracle, to 1e-9, including active projections."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hil import build
+from hil.config import load_config
+from tests.oracle import OracleController
+
+STEPS = 150
+
+
+def _pair(config):
+    fast = build.adaptive_fuzzy_controller(config)
+    sets = [(s.input_index, s.centres, s.widths) for s in fast.basis.sets]
+    return fast, OracleController(sets, fast.design, fast.initial)
+
+
+def _states(steps, seed=3):
+    """A wandering state near the paper's task, wide enough to move between rules."""
+    rng = np.random.default_rng(seed)
+    scale = np.array([0.04, 0.05, 0.03, 0.2, 0.3, 0.3, 0.05, 0.3])
+    return np.array([0.03, 0, 0, 0, 0.3, 0, 0, 0]) + rng.normal(size=(steps, 8)) * scale
+
+
+def _compare(fast, oracle, steps=STEPS):
+    x_d = np.array([0.06, 0, 0, 0, 0.593, 0, 0, 0])
+    xdd_d = np.zeros(4)
+    for x in _states(steps):
+        u_fast = fast.step(x, x_d, xdd_d, 1e-3).copy()
+        u_oracle = oracle.step(x, x_d, xdd_d, 1e-3)
+        np.testing.assert_allclose(u_fast, u_oracle, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.theta_f, oracle.theta_f, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.theta_g, oracle.theta_g, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.vartheta, oracle.vartheta, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("preset", ["configs/paper.yaml", "configs/tuned.yaml"])
+def test_fast_law_matches_oracle(preset):
+    _compare(*_pair(load_config(preset)))
+
+
+def test_matches_oracle_with_boundary_layer():
+    config = load_config("configs/paper.yaml")
+    section = config.adaptive_fuzzy.model_copy(update={"boundary_layer": 0.05})
+    _compare(*_pair(config.model_copy(update={"adaptive_fuzzy": section})))
+
+
+def test_matches_oracle_while_both_projections_act():
+    config = load_config("configs/paper.yaml")
+    G0 = np.array(config.adaptive_fuzzy.initial.G_hat)
+    projection = config.adaptive_fuzzy.projection.model_copy(update={
+        # Theta_f starts outside its ball and Theta_g's box hugs the start: both (62) and (63)
+        # act from the first steps on, and the rates are raised so the box is left quickly.
+        "alpha_f": 1.0, "sigma_f": 1.0,
+        "G_lower": (G0 - 1e-4).tolist(), "G_upper": (G0 + 1e-4).tolist(), "sigma_g": 1e-3,
+    })
+    section = config.adaptive_fuzzy.model_copy(update={"projection": projection, "gamma_g": 50.0})
+    fast, oracle = _pair(config.model_copy(update={"adaptive_fuzzy": section}))
+    _compare(fast, oracle)
+    # The box was really left and pushed back (otherwise this test would not test (63)).
+    assert np.abs(fast.theta_g - G0[:, :, None]).max() > 1e-4
