@@ -102,9 +102,14 @@ def _run(args) -> int:
         sim = simulate(config, kind, log_path, duration_s=duration,
                        on_second=lambda t: _progress(t, duration))
         print(file=sys.stderr)
-        summary = summarize(_read_log(log_path))
-    if sim.result.fault:
-        print(f"FAULT at t = {sim.result.t_end:.3f} s: {sim.result.fault}; motors at 0 V", file=sys.stderr)
+        if sim.result.fault:
+            print(f"FAULT at t = {sim.result.t_end:.3f} s: {sim.result.fault}; motors at 0 V",
+                  file=sys.stderr)
+        run = _read_log(log_path)
+        if "/crane/measurement" not in run.topics:
+            print("no control tick completed: nothing to summarise", file=sys.stderr)
+            return 1
+        summary = summarize(run)
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     if args.log:
         print(f"log: {args.log}", file=sys.stderr)

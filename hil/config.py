@@ -244,7 +244,8 @@ def _read_with_bases(path: Path, seen: tuple[Path, ...]) -> dict:
         raise ConfigError(f"{path}: extends: expected a file name")
     base_path = (path.parent / base_name).resolve()
     if base_path in seen:
-        raise ConfigError(f"{path}: extends: {base_name} extends itself")
+        cycle = " -> ".join(str(p) for p in seen + (path.resolve(), base_path))
+        raise ConfigError(f"{path}: extends: a cycle: {cycle}")
     return _merged(_read_with_bases(base_path, seen + (path.resolve(),)), data)
 
 

@@ -61,13 +61,15 @@ class ControlLoop:
 
     async def _tick(self, t: float, dt: float) -> None:
         measurement = await self.driver.read()
+        # The truth of the same instant as the measurement: the write below advances the plant.
+        truth = self._ground_truth() if self.log is not None and self._ground_truth else None
         x_hat = self.sensing.update(measurement.counts, dt)
         x_d, xdd_d = self.reference(t)
         u_requested = self.controller.step(x_hat, x_d, xdd_d, dt)
         u_applied = self.safety.apply(u_requested)
         await self.driver.write(u_applied)
         if self.log is not None:
-            self._record(t, measurement, x_hat, x_d, xdd_d, u_requested, u_applied)
+            self._record(t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied)
 
     async def _stop(self, t: float) -> None:
         """0 V to the motors, logged as the last command, then release the driver."""
@@ -79,10 +81,10 @@ class ControlLoop:
         if self.log is not None:
             self.log.write("/crane/command", t, {"t": t, "u_requested": zero, "u_applied": zero})
 
-    def _record(self, t, measurement, x_hat, x_d, xdd_d, u_requested, u_applied) -> None:
+    def _record(self, t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied) -> None:
         log = self.log
-        if self._ground_truth is not None:
-            log.write("/plant/truth", t, {"t": t, "x": self._ground_truth()})
+        if truth is not None:
+            log.write("/plant/truth", t, {"t": t, "x": truth})
         log.write("/crane/measurement", t, {
             "t": t,
             "counts": dict(zip(ENCODER_CHANNELS, measurement.counts)),
