@@ -16,7 +16,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.config import load_config  # noqa: E402
-from hil.simulation import simulate  # noqa: E402
+from hil import runtime  # noqa: E402
 
 
 def main() -> None:
@@ -28,7 +28,7 @@ def main() -> None:
             for label in walls:
                 log = Path(scratch) / f"run{k}.mcap" if label == "MCAP log" else None
                 start = time.perf_counter()
-                sim = simulate(config, log_path=log)
+                sim = runtime.run(config, log_path=log)
                 walls[label].append(time.perf_counter() - start)
                 assert sim.result.fault is None, sim.result.fault
     ticks = sim.result.steps

@@ -7,6 +7,17 @@ name: paper
 duration_s: 25.0               # Figs. 4-9 span 25 s
 control_rate_hz: 1000          # [project] the paper gives no sample time; 1 kHz as on a Quanser rig
 
+runtime:                       # [project] the real-time loop (crane-hil run --realtime)
+  pacing: timer                # timer: the loop's timerfd; driver: the driver's read blocks until its
+                               # next sample; sleep: asyncio.sleep (coarse, for systems without timerfd)
+  gap_limit_s: 0.05            # a longer gap between ticks is a fault (0 V, stop)
+  overrun_warning_interval_s: 1.0
+
+driver:                        # [project] which backend; `crane-hil drivers` lists them
+  name: sim                    # the simulated crane (drivers/sim.py)
+  options:
+    watchdog_s: 0.05           # the drive drops to 0 V when no command came for this long
+
 plant:
   parameters:                  # Section IV; symbols of eqs (16)-(26)
     K_mx: 0.9                  # trolley servo acceleration gain, m/s^2/V
@@ -110,5 +121,15 @@ lqr:                           # [project] the comparison baseline, on the model
   Q_diag: [100, 1, 10, 0.1, 10, 1, 10, 0.1]
   R_diag: [1, 1]
 
-safety:
-  voltage_limit_v: [10.0, 10.0]   # [project] |u1|, |u2| limits, V
+safety:                        # [project] between the controller and every driver (hil/safety.py)
+  voltage_limit_v: [10.0, 10.0]  # |u1|, |u2| limits, V
+  slew_rate_v_per_s: [500.0, 500.0]   # |du/dt| limits (0 to 10 V in 20 ms); null: off
+  trolley_soft_m: [-0.45, 0.45]  # beyond these, commands driving further out are zeroed
+  slew_soft_rad: [-2.2, 2.2]
+  emulated_switches:           # limit switches for rigs or drivers without switch inputs; null: off
+    trolley_m: [-0.5, 0.5]
+    slew_rad: [-2.265, 2.265]  # Section II: 4.53 rad between the two switches
+    hysteresis_m: 0.005        # a switch releases this far back inside
+    hysteresis_rad: 0.02
+  swing_trip_rad: 0.35         # |x3| or |x7| above this is a fault; null: off
+  stale_after_s: 0.05          # no fresh encoder sample for this long is a fault

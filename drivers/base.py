@@ -1,44 +1,97 @@
-"""The `Driver` protocol: what the control loop needs from any hardware backend.
+"""The `Driver` interface: what the control loop needs from any hardware backend.
 
 A driver reads encoders and limit switches and writes motor voltages. It never computes
-control and never imports the runtime; the loop owns timing and calls it once per tick:
+control and never imports the runtime; the loop owns timing and calls it in a strict cycle:
 read -> (sensing, controller, safety in `hil/`) -> write.
+
+Lifecycle, as the runtime drives it:
+
+    open -> configure -> activate -> (read, write)* -> deactivate -> close
+                                  \\-> safe_state (any error) -> deactivate -> close
+
+One module per backend subclasses `Driver`; none knows the others. Built-ins and third-party
+drivers are found by name through `drivers.registry`.
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol, runtime_checkable
+import abc
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from drivers.plant import ENCODER_CHANNELS, LIMIT_SWITCHES
+from drivers.plant import ENCODER_CHANNELS, LIMIT_SWITCHES, PlantConfig
 
-__all__ = ["Driver", "DriverError", "Measurement", "ENCODER_CHANNELS", "LIMIT_SWITCHES"]
+__all__ = ["Driver", "DriverContext", "DriverError", "DriverOptionError", "Measurement",
+           "ENCODER_CHANNELS", "LIMIT_SWITCHES"]
 
 
 class DriverError(RuntimeError):
     """The hardware (or its stand-in) failed; the runtime takes its fault path."""
 
 
+class DriverOptionError(ValueError):
+    """A driver option in the config is wrong; the message names the option."""
+
+
 class Measurement(NamedTuple):
     """One sample of the rig's sensors (a tuple: one is made every tick)."""
 
-    t: float  # the driver's sample time, s from open()
+    t: float  # the driver's sample time, s since activate()
     counts: tuple[int, int, int, int, int]  # encoder counts, in ENCODER_CHANNELS order
     limit_switches: tuple[bool, bool, bool, bool]  # pressed, in LIMIT_SWITCHES order
 
 
-@runtime_checkable
-class Driver(Protocol):
-    """One hardware backend. All calls are coroutines so a bus or a port never blocks the loop."""
+@dataclass(frozen=True)
+class DriverContext:
+    """What the runtime tells every driver, whatever its options."""
+
+    period_s: float  # the control period
+    pacing: str  # "timer": the loop's timer paces; "driver": read() blocks until the next sample
+    realtime: bool  # False only for lockstep simulation
+    plant: PlantConfig | None = None  # the crane model, for the simulated driver and emulators
+
+
+class Driver(abc.ABC):
+    """One hardware backend. Every call is a coroutine so a bus or a port never blocks the loop."""
+
+    #: Pacing modes this driver supports ("timer" and/or "driver").
+    pacing_modes: ClassVar[tuple[str, ...]] = ("timer",)
+
+    def __init__(self, context: DriverContext, **options: Any):
+        if context.pacing not in self.pacing_modes:
+            raise DriverOptionError(f"{type(self).__name__} does not support pacing "
+                                    f"{context.pacing!r} (supports {', '.join(self.pacing_modes)})")
+        if options:
+            raise DriverOptionError(f"{type(self).__name__}: unknown option(s) {sorted(options)}")
+        self.context = context
 
     async def open(self) -> None:
-        """Connect; the motors start at 0 V."""
+        """Acquire the hardware (bus, port, card)."""
 
+    async def configure(self) -> None:
+        """Apply settings and check the hardware answers; outputs stay at 0 V."""
+
+    async def activate(self) -> None:
+        """Enable the outputs (at 0 V) and start the sample clock."""
+
+    @abc.abstractmethod
     async def read(self) -> Measurement:
-        """The newest sample."""
+        """The newest complete sample (in "driver" pacing: wait for the next one)."""
 
+    @abc.abstractmethod
     async def write(self, voltages: np.ndarray) -> None:
         """Command [trolley, slew] motor voltages (V), already through the safety layer."""
 
+    async def deactivate(self) -> None:
+        """Outputs to 0 V and disabled."""
+
+    async def safe_state(self) -> None:
+        """After an error: 0 V by whatever still works. Must not raise."""
+
     async def close(self) -> None:
-        """Motors to 0 V and disconnect; safe to call more than once."""
+        """Release the hardware; safe to call more than once."""
+
+    def ground_truth(self) -> np.ndarray | None:
+        """The exact state, where a simulation has one (for the log and tests only)."""
+        return None

@@ -1,35 +1,89 @@
-"""The simulated driver: the crane plant behind the `Driver` protocol, no hardware needed.
+"""The simulated driver: the crane plant behind the `Driver` interface, no hardware needed.
 
-In lockstep mode each write advances the plant by one control period, so a 25 s run takes as
-long as the arithmetic does. `ground_truth()` gives the exact state for the log; the loop never
-hands it to the controller.
+Lockstep (context.realtime False): each write advances the plant by one control period, so a
+25 s run takes as long as the arithmetic does.
+
+Real time: each read first advances the plant to the wall-clock time that really elapsed, so a
+gap in the loop is a gap the plant lives through too. Like a drive with a watchdog, the plant
+holds the last command for at most `watchdog_s` after it arrived and then drops to 0 V by
+itself until the next write. With "driver" pacing, read waits for the driver's own sample
+clock (every control period from activate), as a hardware-clocked board read does.
 """
 from __future__ import annotations
 
+import asyncio
+import time
+
 import numpy as np
 
-from drivers.base import Measurement
-from drivers.plant import PlantConfig, SimulatedCrane
+from drivers.base import Driver, DriverContext, DriverOptionError, Measurement
+from drivers.plant import SimulatedCrane
 
 
-class SimulatedDriver:
-    def __init__(self, plant: PlantConfig, period_s: float):
-        self.crane = SimulatedCrane(plant)
-        self.period_s = period_s
+class SimulatedDriver(Driver):
+    pacing_modes = ("timer", "driver")
 
-    async def open(self) -> None:
+    def __init__(self, context: DriverContext, clock=time.monotonic, **options):
+        watchdog_s = options.pop("watchdog_s", 0.05)
+        super().__init__(context, **options)
+        if context.plant is None:
+            raise DriverOptionError("the simulated driver needs the plant model (context.plant)")
+        if not watchdog_s > 0:
+            raise DriverOptionError(f"watchdog_s must be positive, not {watchdog_s!r}")
+        self.crane = SimulatedCrane(context.plant)
+        self.watchdog_s = watchdog_s
+        self.watchdog_trips = 0
+        self._clock = clock
+        self._start = 0.0
+        self._last_write = 0.0
+        self._next_sample = 0
+
+    async def configure(self) -> None:
         self.crane.reset()
+
+    async def activate(self) -> None:
+        self._start = self._clock()
+        self._last_write = 0.0
+        self._next_sample = 0
 
     async def read(self) -> Measurement:
         crane = self.crane
+        if self.context.realtime:
+            if self.context.pacing == "driver":
+                self._advance_to(await self._next_sample_time())
+            else:
+                self._advance_to(self._clock() - self._start)
         return Measurement(crane.t, crane.encoder_counts(), crane.limit_switches())
 
     async def write(self, voltages: np.ndarray) -> None:
         self.crane.apply(voltages)
-        self.crane.advance_to(self.crane.t + self.period_s)
+        if self.context.realtime:
+            self._last_write = self._clock() - self._start
+        else:
+            self.crane.advance_to(self.crane.t + self.context.period_s)
 
-    async def close(self) -> None:
+    async def deactivate(self) -> None:
+        self.crane.apply((0.0, 0.0))
+
+    async def safe_state(self) -> None:
         self.crane.apply((0.0, 0.0))
 
     def ground_truth(self) -> np.ndarray:
         return self.crane.truth()
+
+    def _advance_to(self, t: float) -> None:
+        """Integrate to t, cutting the motors where the watchdog would have."""
+        expiry = self._last_write + self.watchdog_s
+        if t > expiry and self.crane.voltages != [0.0, 0.0]:
+            self.crane.advance_to(expiry)
+            self.crane.apply((0.0, 0.0))
+            self.watchdog_trips += 1
+        self.crane.advance_to(t)
+
+    async def _next_sample_time(self) -> float:
+        """Sleep until the next tick of the driver's sample clock (skipping any already past)."""
+        period = self.context.period_s
+        now = self._clock() - self._start
+        self._next_sample = max(self._next_sample + 1, int(now / period) + 1)
+        await asyncio.sleep(max(0.0, self._next_sample * period - now))
+        return self._next_sample * period

@@ -13,10 +13,12 @@ from controller.fuzzy import FuzzyBasis, GaussianSets
 from controller.lqr import LQRController
 from controller.reference import QuinticReference, StepReference
 from controller.riccati import block_max_eigenvalues, riccati_lhs, solve_p
+from drivers.base import Driver, DriverContext
 from drivers.crane_model import CraneParameters, linearize
 from drivers.plant import ENCODER_CHANNELS, PlantConfig, Wave
+from drivers.registry import driver_class
 from hil.config import STATE_NAMES, AdaptiveFuzzySection, Config
-from hil.safety import SafetyLayer
+from hil.safety import SafetyLayer, SafetyLimits
 from hil.sensing import Sensing
 
 
@@ -41,6 +43,18 @@ def plant_config(config: Config) -> PlantConfig:
     )
 
 
+def driver(config: Config, realtime: bool) -> Driver:
+    """The configured driver, told the period, the pacing and (for simulations) the plant."""
+    context = DriverContext(
+        period_s=config.control_period_s,
+        # Only "driver" pacing concerns the driver; any other way the loop paces itself.
+        pacing="driver" if realtime and config.runtime.pacing == "driver" else "timer",
+        realtime=realtime,
+        plant=plant_config(config),
+    )
+    return driver_class(config.driver.name)(context, **config.driver.options)
+
+
 def counts_per_unit(config: Config) -> tuple[float, ...]:
     return tuple(getattr(config.encoders, name) for name in ENCODER_CHANNELS)
 
@@ -50,7 +64,20 @@ def sensing(config: Config) -> Sensing:
 
 
 def safety(config: Config) -> SafetyLayer:
-    return SafetyLayer(config.safety.voltage_limit_v)
+    section = config.safety
+    switches = section.emulated_switches
+    return SafetyLayer(SafetyLimits(
+        voltage_limit_v=tuple(section.voltage_limit_v),
+        slew_rate_v_per_s=tuple(section.slew_rate_v_per_s) if section.slew_rate_v_per_s else None,
+        trolley_soft_m=tuple(section.trolley_soft_m),
+        slew_soft_rad=tuple(section.slew_soft_rad),
+        trolley_switch_m=tuple(switches.trolley_m) if switches else None,
+        slew_switch_rad=tuple(switches.slew_rad) if switches else None,
+        switch_hysteresis_m=switches.hysteresis_m if switches else 0.0,
+        switch_hysteresis_rad=switches.hysteresis_rad if switches else 0.0,
+        swing_trip_rad=section.swing_trip_rad,
+        stale_after_s=section.stale_after_s,
+    ))
 
 
 def reference(config: Config):

@@ -6,9 +6,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import logging.handlers
+import queue
 import sys
 import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
+
+from drivers.base import DriverOptionError
 
 from hil.config import ConfigError, load_config, resolved_yaml
 
@@ -45,12 +52,14 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="crane-hil", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
 
-    run = commands.add_parser("run", help="run the closed loop against the simulated crane")
+    run = commands.add_parser("run", help="run the closed loop (lockstep simulation, or --realtime)")
     run.add_argument("config", type=Path)
     run.add_argument("--log", type=Path, help="write the run to this MCAP file")
     run.add_argument("--controller", choices=["adaptive_fuzzy", "lqr"],
                      help="override the config's controller")
     run.add_argument("--duration", type=_positive_float, help="seconds to run (default: the config's)")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the loop in real time (timer or driver, per the config's runtime.pacing)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(handler=_run)
 
@@ -72,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--json", action="store_true")
     compare.set_defaults(handler=_compare)
 
+    drivers = commands.add_parser("drivers", help="list the drivers that can be named in a config")
+    drivers.set_defaults(handler=_drivers)
+
     check = commands.add_parser("check", help="validate a config and print the resolved values")
     check.add_argument("config", type=Path)
     check.set_defaults(handler=_check)
@@ -89,22 +101,35 @@ def _positive_float(text: str) -> float:
 
 
 def _run(args) -> int:
-    from hil.simulation import simulate
+    from hil import runtime
     from hil.summary import format_summary, summarize
 
     config = load_config(args.config)
     kind = args.controller or config.controller
     _print_riccati(config, kind)
     duration = args.duration or config.duration_s
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, _stderr_logging():
         log_path = args.log or Path(scratch) / "run.mcap"
         _check_writable(log_path)
-        sim = simulate(config, kind, log_path, duration_s=duration,
-                       on_second=lambda t: _progress(t, duration))
-        print(file=sys.stderr)
-        if sim.result.fault:
-            print(f"FAULT at t = {sim.result.t_end:.3f} s: {sim.result.fault}; motors at 0 V",
+        status = _Status(duration, args.realtime)
+        try:
+            outcome = runtime.run(config, kind, log_path, duration_s=duration, realtime=args.realtime,
+                                  on_second=status.update, handle_signals=True)
+        except DriverOptionError as error:
+            raise ConfigError(f"{args.config}: driver.options: {error}") from None
+        except LookupError as error:
+            raise ConfigError(f"{args.config}: driver.name: {error}") from None
+        status.finish()
+        result = outcome.result
+        if result.fault:
+            print(f"FAULT at t = {result.t_end:.3f} s: {result.fault}; motors at 0 V", file=sys.stderr)
+        elif result.stop_reason != "duration":
+            print(f"stopped at t = {result.t_end:.3f} s by {result.stop_reason}; motors at 0 V",
                   file=sys.stderr)
+        if args.realtime:
+            print(result.timing.format(), file=sys.stderr)
+        if outcome.dropped_messages:
+            print(f"log: {outcome.dropped_messages} messages dropped (queue full)", file=sys.stderr)
         run = _read_log(log_path)
         if "/crane/measurement" not in run.topics:
             print("no control tick completed: nothing to summarise", file=sys.stderr)
@@ -113,13 +138,80 @@ def _run(args) -> int:
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     if args.log:
         print(f"log: {args.log}", file=sys.stderr)
-    return 1 if sim.result.fault else 0
+    return 1 if result.fault else 0
 
 
-def _progress(t: float, duration: float) -> None:
-    if int(round(t)) % 5 == 0:
-        end = "\r" if sys.stderr.isatty() else "\n"
-        print(f"simulating: t = {t:5.1f} / {duration:.1f} s", end=end, file=sys.stderr, flush=True)
+class _Status:
+    """Once a second: a live line on a terminal, a plain line otherwise (through the log queue)."""
+
+    def __init__(self, duration: float, realtime: bool):
+        self.duration = duration
+        self.realtime = realtime
+        self._ticks = 0
+        self._wall = time.monotonic()
+
+    def update(self, loop) -> None:
+        if not self.realtime and round(loop.t) % 5:
+            return  # lockstep runs a simulated second in tens of ms: every 5 s is plenty
+        now = time.monotonic()
+        rate = (loop.timing.ticks - self._ticks) / max(now - self._wall, 1e-9)
+        self._ticks, self._wall = loop.timing.ticks, now
+        text = f"t = {loop.t:6.1f} / {self.duration:g} s"
+        if self.realtime:
+            lateness = loop.timing.phases["lateness"]
+            text += (f" | {rate:6.0f} Hz | lateness max {lateness.maximum * 1e3:6.2f} ms"
+                     f" | missed {loop.timing.missed} | running")
+        _status_log.info(text, extra={"status_line": True})
+
+    def finish(self) -> None:
+        _status_log.info("", extra={"status_line": False, "end_status": True})
+
+
+_status_log = logging.getLogger("crane_hil.status")
+
+
+class _StderrHandler(logging.Handler):
+    """Status lines overwrite each other on a terminal; everything else gets its own line."""
+
+    def __init__(self):
+        super().__init__()
+        self._tty = sys.stderr.isatty()
+        self._in_status = False
+
+    def emit(self, record: logging.LogRecord) -> None:
+        message = record.getMessage()
+        if getattr(record, "end_status", False):
+            if self._in_status:
+                sys.stderr.write("\n")
+            self._in_status = False
+        elif getattr(record, "status_line", False) and self._tty:
+            sys.stderr.write("\r" + message + "\x1b[K")
+            self._in_status = True
+        else:
+            if self._in_status:
+                sys.stderr.write("\n")
+                self._in_status = False
+            sys.stderr.write(message + "\n")
+        sys.stderr.flush()
+
+
+@contextmanager
+def _stderr_logging():
+    """The runtime's log records go through a queue to a thread that writes stderr, so a slow
+    terminal or pipe never blocks the control loop."""
+    records: queue.SimpleQueue = queue.SimpleQueue()
+    listener = logging.handlers.QueueListener(records, _StderrHandler())
+    root = logging.getLogger("crane_hil")
+    handler = logging.handlers.QueueHandler(records)
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    root.propagate = False
+    listener.start()
+    try:
+        yield
+    finally:
+        listener.stop()
+        root.removeHandler(handler)
 
 
 def _print_riccati(config, kind: str) -> None:
@@ -173,8 +265,7 @@ def _plot(args) -> int:
 
 def _compare(args) -> int:
     from hil.build import riccati_check
-    from hil.simulation import simulate
-    from hil.summary import format_comparison, summarize
+    from hil.summary import format_comparison
 
     config = load_config(args.config)
     other_p = "solved" if config.adaptive_fuzzy.P == "printed" else "printed"
@@ -207,11 +298,19 @@ def _compare(args) -> int:
 
 
 def _simulated_summary(config, kind: str, log_path: Path):
-    from hil.simulation import simulate
+    from hil import runtime
     from hil.summary import summarize
 
-    sim = simulate(config, kind, log_path)
-    return summarize(_read_log(log_path)), sim.result.fault
+    outcome = runtime.run(config, kind, log_path)
+    return summarize(_read_log(log_path)), outcome.result.fault
+
+
+def _drivers(args) -> int:
+    from drivers.registry import available
+
+    for name in available():
+        print(name)
+    return 0
 
 
 def _check(args) -> int:

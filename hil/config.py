@@ -8,7 +8,7 @@ problem with its location, which hand-written checks would not do as thoroughly.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from annotated_types import Len
@@ -189,14 +189,51 @@ class LqrSection(_Strict):
     R_diag: Annotated[list[Positive], Len(2, 2)]
 
 
+class EmulatedSwitchesSection(_Strict):
+    trolley_m: Vector2
+    slew_rad: Vector2
+    hysteresis_m: NonNegative
+    hysteresis_rad: NonNegative
+
+
 class SafetySection(_Strict):
     voltage_limit_v: Annotated[list[Positive], Len(2, 2)]
+    slew_rate_v_per_s: Annotated[list[Positive], Len(2, 2)] | None
+    trolley_soft_m: Vector2
+    slew_soft_rad: Vector2
+    emulated_switches: EmulatedSwitchesSection | None
+    swing_trip_rad: Positive | None
+    stale_after_s: Positive
+
+    @model_validator(mode="after")
+    def _ranges_ordered(self):
+        pairs = [("trolley_soft_m", self.trolley_soft_m), ("slew_soft_rad", self.slew_soft_rad)]
+        if self.emulated_switches is not None:
+            pairs += [("emulated_switches.trolley_m", self.emulated_switches.trolley_m),
+                      ("emulated_switches.slew_rad", self.emulated_switches.slew_rad)]
+        for name, (lo, hi) in pairs:
+            if not lo < hi:
+                raise ValueError(f"{name}: the first value must be below the second")
+        return self
+
+
+class RuntimeSection(_Strict):
+    pacing: Literal["timer", "driver", "sleep"]
+    gap_limit_s: Positive
+    overrun_warning_interval_s: Positive
+
+
+class DriverSection(_Strict):
+    name: str
+    options: dict[str, Any] = Field(default_factory=dict)
 
 
 class Config(_Strict):
     name: str
     duration_s: Positive
     control_rate_hz: Annotated[float, Field(gt=0, le=20000)]
+    runtime: RuntimeSection
+    driver: DriverSection
     plant: PlantSection
     encoders: EncoderSection
     limit_switches: LimitSwitchSection

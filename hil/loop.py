@@ -1,104 +1,231 @@
 """The control loop: read -> sense -> reference -> control -> safety -> write -> log, per tick.
 
-The loop owns time: it measures dt and hands it to whoever integrates (the velocity filter,
-the controller's adaptation). In lockstep simulation the driver advances its plant by one
-period per write and there is no timer, so a run goes as fast as the arithmetic.
+The loop owns time. A pacer says when a tick is due and how many deadlines passed since the
+last one; overruns are counted and skipped, never run back to back. dt handed to whatever
+integrates (the velocity filter, the controller's adaptation, the safety layer's slew limit)
+is the elapsed time actually measured, so a 100 ms host pause is a 100 ms step, and a gap over
+the configured limit is a fault.
 
-Every failure takes one path: the cause is recorded, 0 V is written, the controller stops.
+Every failure takes one path: the cause is recorded (a /crane/safety event), 0 V is written,
+the controller stops. A stopped loop does not resume; a new run starts from reset state.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+import time
+from dataclasses import dataclass, field
 
-import numpy as np
+from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES, DriverError
+from hil.safety import SafetyEvent, SafetyFault
+from hil.timing import TimingStats
 
-from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES
-from hil.safety import SafetyLayer
+log = logging.getLogger("crane_hil.loop")
+
+
+class LoopGap(RuntimeError):
+    """The loop went longer than the gap limit between two ticks."""
+
+
+class ControllerFault(RuntimeError):
+    """The controller raised."""
 
 
 @dataclass
 class RunResult:
     steps: int
-    t_end: float  # s of run time at the last tick
-    fault: str | None  # why the run stopped early, or None
+    t_end: float  # run time at the last tick, s
+    fault: str | None  # why the run stopped on a fault, or None
+    stop_reason: str  # "duration", "fault", or what requested the stop (e.g. "SIGINT")
+    timing: TimingStats = field(repr=False, default_factory=TimingStats)
 
 
 class ControlLoop:
-    def __init__(self, driver, sensing, reference, controller, safety: SafetyLayer, period_s: float,
-                 log=None):
+    def __init__(self, driver, sensing, reference, controller, safety, pacer, *,
+                 gap_limit_s: float = 0.05, log=None, overrun_warning_interval_s: float = 1.0):
         self.driver = driver
         self.sensing = sensing
         self.reference = reference
         self.controller = controller
         self.safety = safety
-        self.period_s = period_s
+        self.pacer = pacer
+        self.period_s = pacer.period_s
+        self.gap_limit_s = gap_limit_s
         self.log = log
-        self._ground_truth = getattr(driver, "ground_truth", None)
+        self.overrun_warning_interval_s = overrun_warning_interval_s
+        self.timing = TimingStats()
+        self.t = 0.0
+        self._stop_reason: str | None = None
         self._adaptive = hasattr(controller, "vartheta")
 
-    async def run_lockstep(self, duration_s: float, on_second=None) -> RunResult:
-        """Run for duration_s of simulated time, one plant period per tick."""
-        steps = int(round(duration_s / self.period_s))
-        ticks_per_second = max(1, int(round(1.0 / self.period_s)))
-        fault = None
-        k = 0
-        t = 0.0
+    def request_stop(self, reason: str) -> None:
+        """Finish the current tick, then 0 V and a clean stop (a signal handler calls this)."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
+    async def run(self, duration_s: float | None = None, on_second=None) -> RunResult:
+        """Run until duration_s of run time, a stop request, or a fault."""
         self.sensing.reset()
         self.controller.reset()
-        await self.driver.open()
+        self.safety.reset()
+        self.timing = TimingStats()
+        self._stop_reason = None
+        fault = None
+        driver_ready = False
         try:
-            for k in range(steps):
-                t = k * self.period_s
-                await self._tick(t, self.period_s)
-                if on_second is not None and k % ticks_per_second == 0:
-                    on_second(t)
-            k = steps
+            await self.driver.open()
+            await self.driver.configure()
+            await self.driver.activate()
+            driver_ready = True
+            await self._ticks(duration_s, on_second)
         except Exception as error:  # one fault path for every cause, see module docstring
-            fault = f"{type(error).__name__}: {error}"
+            fault = self._fault(error)
         finally:
-            await self._stop(t)
-        return RunResult(steps=k, t_end=t, fault=fault)
+            await self._stop(driver_ready, fault is not None)
+        reason = "fault" if fault else (self._stop_reason or "duration")
+        return RunResult(self.timing.ticks, self.t, fault, reason, self.timing)
 
-    async def _tick(self, t: float, dt: float) -> None:
-        measurement = await self.driver.read()
-        # The truth of the same instant as the measurement: the write below advances the plant.
-        truth = self._ground_truth() if self.log is not None and self._ground_truth else None
+    async def _ticks(self, duration_s, on_second) -> None:
+        pacer, period = self.pacer, self.period_s
+        first = pacer.start()
+        index = -1
+        previous = first - period
+        last_warning = -float("inf")
+        ticks_per_second = max(1, round(1.0 / period))
+        clock = time.perf_counter
+        while self._stop_reason is None:
+            expired = await pacer.wait()
+            now = pacer.now()
+            index += expired
+            t = now - first
+            if duration_s is not None and t >= duration_s - 0.5 * period:
+                break
+            dt = now - previous
+            previous = now
+            if dt > self.gap_limit_s:
+                raise LoopGap(f"{dt * 1e3:.1f} ms between ticks (limit {self.gap_limit_s * 1e3:.0f} ms)")
+            missed = expired - 1
+            if missed and now - last_warning >= self.overrun_warning_interval_s:
+                last_warning = now
+                log.warning("overrun at t = %.3f s: %d deadline(s) missed (%d so far)",
+                            t, missed, self.timing.missed + missed)
+            self.t = t
+            lateness = now - (first + index * period) if pacer.measures_lateness else 0.0
+            started = clock()
+            read_s, update_s, write_s = await self._tick(t, dt, clock)
+            total_s = clock() - started
+            self.timing.add(lateness, read_s, update_s, write_s, total_s, missed)
+            if self.log is not None:
+                self.log.write("/crane/timing", t, {
+                    "t": t, "dt_s": dt, "lateness_s": lateness, "read_s": read_s,
+                    "update_s": update_s, "write_s": write_s, "total_s": total_s,
+                    "missed_ticks": missed})
+            if on_second is not None and self.timing.ticks % ticks_per_second == 1:
+                on_second(self)
+
+    async def _tick(self, t: float, dt: float, clock) -> tuple[float, float, float]:
+        """One read -> update -> write cycle; returns the three phases' durations."""
+        start = clock()
+        try:
+            measurement = await self.driver.read()
+        except DriverError:
+            raise
+        except Exception as error:
+            raise DriverError(f"read failed: {error!r}") from error
+        # The truth of the same instant as the measurement (a lockstep write advances the plant).
+        truth = self.driver.ground_truth() if self.log is not None else None
+        read_done = clock()
         x_hat = self.sensing.update(measurement.counts, dt)
         x_d, xdd_d = self.reference(t)
-        u_requested = self.controller.step(x_hat, x_d, xdd_d, dt)
-        u_applied = self.safety.apply(u_requested)
-        await self.driver.write(u_applied)
+        try:
+            u_requested = self.controller.step(x_hat, x_d, xdd_d, dt)
+        except Exception as error:
+            raise ControllerFault(f"controller raised {error!r}") from error
+        u_applied = self.safety.apply(t, u_requested, x_hat, measurement.limit_switches,
+                                      measurement.t, dt)
+        update_done = clock()
+        try:
+            await self.driver.write(u_applied)
+        except DriverError:
+            raise
+        except Exception as error:
+            raise DriverError(f"write failed: {error!r}") from error
+        write_done = clock()
+        events = self.safety.pop_events()
         if self.log is not None:
             self._record(t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied)
+            self._log_safety(events)
+        return read_done - start, update_done - read_done, write_done - update_done
 
-    async def _stop(self, t: float) -> None:
-        """0 V to the motors, logged as the last command, then release the driver."""
+    def _fault(self, error: Exception) -> str:
+        """Name the cause and log it as a fault event; the caller stops."""
+        event = _fault_event(error)
+        cause = f"{type(error).__name__}: {error}"
+        self._log_safety([SafetyEvent(self.t, event, cause, True)])
+        log.error("fault at t = %.3f s: %s", self.t, cause)
+        return cause
+
+    async def _stop(self, driver_ready: bool, faulted: bool) -> None:
+        """0 V to the motors (the last command in the log), then release the driver.
+
+        Every step is tried even if an earlier one fails; a failure to write 0 V is recorded,
+        since then only the drive's own watchdog stands between the motors and the last command.
+        """
         zero = self.safety.zero()
-        try:
-            await self.driver.write(zero)
-        finally:
-            await self.driver.close()
+        steps = []
+        if faulted:
+            steps.append(("safe_state", self.driver.safe_state))
+        if driver_ready:
+            steps += [("write 0 V", lambda: self.driver.write(zero)), ("deactivate", self.driver.deactivate)]
+        steps.append(("close", self.driver.close))
+        failures = []
+        for name, step in steps:
+            try:
+                await step()
+            except Exception as error:
+                failures.append(SafetyEvent(self.t, "driver_fault", f"{name} failed: {error!r}", True))
+                log.error("stopping: %s failed: %r", name, error)
+        self._log_safety(failures + self.safety.pop_events())
+        if self._stop_reason is not None:
+            self._log_safety([SafetyEvent(self.t, "stop_requested", self._stop_reason, False)])
         if self.log is not None:
-            self.log.write("/crane/command", t, {"t": t, "u_requested": zero, "u_applied": zero})
+            self.log.write("/crane/command", self.t, {"t": self.t, "u_requested": zero, "u_applied": zero})
+
+    def _log_safety(self, events) -> None:
+        if self.log is None:
+            return
+        for event in events:
+            self.log.write("/crane/safety", event.t, {"t": event.t, "event": event.event,
+                                                      "detail": event.detail, "fault": event.fault})
 
     def _record(self, t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied) -> None:
-        log = self.log
+        log_ = self.log
         if truth is not None:
-            log.write("/plant/truth", t, {"t": t, "x": truth})
-        log.write("/crane/measurement", t, {
+            log_.write("/plant/truth", t, {"t": t, "x": truth})
+        log_.write("/crane/measurement", t, {
             "t": t,
             "counts": dict(zip(ENCODER_CHANNELS, measurement.counts)),
             "x": x_hat,
             "limit_switches": dict(zip(LIMIT_SWITCHES, measurement.limit_switches)),
         })
-        log.write("/crane/reference", t, {"t": t, "x_d": x_d, "xdd_d": xdd_d})
-        log.write("/crane/command", t, {"t": t, "u_requested": u_requested, "u_applied": u_applied})
+        log_.write("/crane/reference", t, {"t": t, "x_d": x_d, "xdd_d": xdd_d})
+        log_.write("/crane/command", t, {"t": t, "u_requested": u_requested, "u_applied": u_applied})
         if self._adaptive:
             c = self.controller
-            log.write("/controller/adaptation", t, {
+            log_.write("/controller/adaptation", t, {
                 "t": t,
                 "norm_theta_f": c.norm_theta_f(),
                 "norm_theta_g": c.norm_theta_g(),
                 "vartheta": c.vartheta,
                 "G_hat": c.G_hat,
             })
+
+
+def _fault_event(error: Exception) -> str:
+    """The /crane/safety event name for what stopped the run."""
+    if isinstance(error, SafetyFault):
+        return error.event
+    for kind, event in ((LoopGap, "loop_gap"), (ControllerFault, "controller_fault"),
+                        (DriverError, "driver_fault")):
+        if isinstance(error, kind):
+            return event
+    return "runtime_fault"

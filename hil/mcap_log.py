@@ -5,9 +5,12 @@ tools can list and plot every field without knowing this code. Each message
 holds its own time ``t`` (seconds from the start of the run); the MCAP
 log_time and publish_time of the message are the same instant in nanoseconds.
 
-Writing (``McapLog``) sits on the control loop's hot path, so a write is one
-dict lookup, one ``orjson.dumps`` and one MCAP append. Reading (``read_run``)
-turns a whole file into numpy arrays, one per field, for analysis and plots.
+Writing (``McapLog``) is split in two so that the control loop never waits
+for the disk: ``write``, on the loop's thread, only serializes the message
+and puts the bytes on a bounded queue; a writer thread takes them off and
+appends them to the file. Reading (``read_run``) turns a whole file into numpy
+arrays, one per field, for analysis and plots; it also reads a file cut short
+by a crash, up to its last complete chunk.
 
 To add a topic, add one entry to ``TOPICS`` (and describe it in
 docs/log-schema.md); the writer and reader need no change.
@@ -15,15 +18,20 @@ docs/log-schema.md); the writer and reader need no change.
 
 from __future__ import annotations
 
+import queue
 import struct
+import threading
+from collections import Counter
 from dataclasses import dataclass
 from os import PathLike
-from typing import Any
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 import orjson
+import zstandard
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.records import Channel, Footer, Header, Message, Metadata
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -33,14 +41,27 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 # chunk pays for compressing and indexing the whole chunk; 64 KiB chunks keep
 # that stall around 0.5 ms (1 MiB, mcap's default, stalled a 1 ms tick for
 # 5-10 ms) and compress as well.
+#
+# Chunk size is also what a crash can lose: the writer thread flushes the file
+# after every record, so each chunk reaches the OS the moment mcap emits it,
+# and a killed process leaves every completed chunk readable; only the open
+# chunk (at most 64 KiB of messages) is lost. (Opening the file with
+# buffering=0 would not do this: mcap wraps an unbuffered file in a buffer of
+# its own, which only mcap can flush.) The OS still holds the data in its page
+# cache: a power cut can lose more.
 CHUNK_COMPRESSION = CompressionType.ZSTD
 CHUNK_SIZE = 64 * 1024
+
+# Messages that may wait for the writer thread: over 4 s of a 1 kHz loop that
+# writes 7 topics a tick, to ride out a disk stall without dropping. Full, it
+# holds some 10-20 MB of messages.
+QUEUE_SIZE = 32768
 
 _ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 
 class LogError(ValueError):
-    """A file could not be read as a run log."""
+    """A run log could not be written, or a file could not be read as one."""
 
 
 # --- JSON Schema building blocks -------------------------------------------
@@ -66,6 +87,10 @@ def _integer(title: str, description: str, unit: str | None = None) -> dict:
 
 def _boolean(title: str, description: str) -> dict:
     return _annotated({"type": "boolean"}, title, description, None)
+
+
+def _string(title: str, description: str) -> dict:
+    return _annotated({"type": "string"}, title, description, None)
 
 
 def _tuple(title: str, description: str, elements: list[dict]) -> dict:
@@ -171,6 +196,24 @@ _LIMIT_SWITCHES = {
     "slew_max": "the slew is at its positive end of travel",
 }
 
+# The events the safety layer and the loop report on /crane/safety. The schema
+# lists them as examples, not as an enum, so that a new kind of event does not
+# make older logs or newer code invalid.
+SAFETY_EVENTS = (
+    "voltage_clamped",
+    "slew_rate_limited",
+    "limit_switch_block",
+    "soft_limit_block",
+    "swing_trip",
+    "stale_measurement",
+    "sensor_fault",
+    "controller_fault",
+    "driver_fault",
+    "loop_gap",
+    "runtime_fault",
+    "stop_requested",
+)
+
 
 TOPICS: dict[str, dict] = {
     "/plant/truth": _topic(
@@ -231,20 +274,85 @@ TOPICS: dict[str, dict] = {
         vartheta=_matrix("vartheta", "Adaptive robust-term gain matrix.", 4, 4),
         G_hat=_matrix("G_hat", "Estimated input-gain matrix G(x).", 4, 2),
     ),
+    "/crane/timing": _topic(
+        "Loop timing",
+        "How punctual each tick was and how long its phases took; one message per tick.",
+        dt_s=_number("dt_s", "Measured time since the previous tick.", "s"),
+        lateness_s=_number(
+            "lateness_s", "How late the tick started after its deadline.", "s"
+        ),
+        read_s=_number("read_s", "Duration of the driver read.", "s"),
+        update_s=_number(
+            "update_s",
+            "Duration of sensing, reference, controller and safety layer.",
+            "s",
+        ),
+        write_s=_number("write_s", "Duration of the driver write.", "s"),
+        total_s=_number("total_s", "Duration of the whole tick.", "s"),
+        missed_ticks=_integer(
+            "missed_ticks",
+            "Deadlines missed just before this tick; those ticks were skipped, "
+            "not caught up.",
+        ),
+    ),
+    "/crane/safety": _topic(
+        "Safety event",
+        "Something the safety layer or the loop did or detected. One message "
+        "per event, not per tick: the topic is sparse.",
+        event={
+            **_string("event", "What happened, as a short name."),
+            "examples": list(SAFETY_EVENTS),
+        },
+        detail=_string("detail", "The specifics, for people: axis, values, limits."),
+        fault=_boolean("fault", "True when the event stopped the run."),
+    ),
 }
 
 
 # --- Writing ----------------------------------------------------------------
 
+# Put on the queue by close(): the writer thread has nothing more to write.
+_STOP = object()
+
+
+class _Metadata(NamedTuple):
+    """A metadata record waiting in the queue; messages wait as (topic, t, data) tuples."""
+
+    name: str
+    data: dict[str, str]
+
 
 class McapLog:
-    """Writes one run to an MCAP file.
+    """Writes one run to an MCAP file without making the caller wait for the disk.
 
     Use it as a context manager so the file is finished (summary and index
     written) even when the run ends with an exception::
 
         with McapLog("run.mcap", metadata={"config": {"yaml": text}}) as log:
             log.write("/crane/command", t, {"t": t, "u_requested": u, "u_applied": u})
+
+    ``write`` runs on the caller's (the control loop's) thread and does as
+    little as it can: it serializes the message to JSON, which also copies any
+    numpy buffer the loop overwrites on its next tick, and puts the bytes on a
+    bounded queue. A writer thread named "mcap-writer" takes them off and
+    appends them to the file. When the queue is full (the disk has stalled for
+    seconds) ``write`` drops the message and counts it (``dropped``,
+    ``dropped_by_topic``) rather than stall the loop; ``close`` stores the
+    counts in the file as the metadata record ``log_stats``.
+
+    A caller with no deadline, such as a lockstep simulation or a script
+    converting data, should pass ``wait_when_full=True``: ``write`` then waits
+    for room instead. Such a caller makes messages faster than the writer
+    thread writes them (about 2 us against 8 us each), so a long run would
+    otherwise fill the queue and drop.
+
+    If the writer thread fails (a full disk, say), the failure is kept
+    (``error``), every later ``write`` is a cheap drop, and ``close`` raises it
+    as ``LogError``.
+
+    Always close the log, or use the context manager: the writer thread is not
+    a daemon, so that the interpreter never kills it with messages unwritten,
+    and the interpreter therefore waits for it (forever, if nobody closes).
 
     Messages may contain numpy arrays and numpy scalars. orjson serializes
     arrays only when they are C-contiguous with a float64, integer or bool
@@ -254,16 +362,36 @@ class McapLog:
 
     def __init__(
         self,
-        path: str | PathLike[str],
+        path: str | PathLike[str] | BinaryIO,
         metadata: dict[str, dict[str, str]] | None = None,
+        *,
+        queue_size: int = QUEUE_SIZE,
+        wait_when_full: bool = False,
     ) -> None:
-        self._file = open(path, "wb")
+        """Start a log at ``path``, with ``metadata`` records written first.
+
+        ``path`` may also be a binary file object that is already open; the
+        log writes to it from the writer thread and flushes it, but leaves
+        closing it to the caller. It must support ``tell()`` (a pipe does not:
+        mcap records the offset of every chunk).
+        """
+        self._owns_file = isinstance(path, (str, PathLike))
+        self._file = open(path, "wb") if self._owns_file else path
+        self._destination = path
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._wait_when_full = wait_when_full
+        self._dropped: Counter[str] = Counter()  # by topic; changed only by write()
+        self._error: Exception | None = None  # set when the file could not be written
+        self._closed = False
+        # Until close() has joined the writer thread, only that thread touches
+        # the mcap writer and these two.
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CHUNK_COMPRESSION)
-        self._writer.start(profile="", library="crane-hil")
         # Channels are registered on a topic's first message, so the file lists
         # only the topics this run actually produced.
         self._channel_ids: dict[str, int] = {}
-        self._closed = False
+        self._written = 0
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
+        self._thread.start()
         for name, data in (metadata or {}).items():
             self.add_metadata(name, data)
 
@@ -274,38 +402,117 @@ class McapLog:
         self.close()
 
     def write(self, topic: str, t: float, message: dict[str, Any]) -> None:
-        """Append ``message`` (which already holds ``"t": t``) to ``topic``.
+        """Queue ``message`` (which already holds ``"t": t``) for ``topic``.
+
+        Never waits unless the log was made with ``wait_when_full=True``.
 
         ``t`` is seconds from the start of the run; it becomes the message's
-        log_time and publish_time in nanoseconds.
+        log_time and publish_time in nanoseconds. An unknown topic or a closed
+        log raises ``ValueError`` here, in the caller.
+        """
+        self._check_open()
+        if topic not in TOPICS:
+            raise ValueError(f"unknown topic {topic!r}; known topics: {sorted(TOPICS)}")
+        if self._error is not None:  # nothing queued now would ever be written
+            self._dropped[topic] += 1
+            return
+        data = orjson.dumps(message, option=_ORJSON_OPTIONS)
+        try:
+            self._queue.put((topic, t, data), block=self._wait_when_full)
+        except queue.Full:
+            self._dropped[topic] += 1
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Queue a metadata record: a name and string-to-string key/values.
+
+        Unlike ``write`` this waits for room in the queue rather than drop the
+        record: call it before or after the run, not from the control loop.
+        """
+        self._check_open()
+        if not all(isinstance(item, str) for pair in data.items() for item in pair):
+            raise TypeError(f"metadata {name!r}: keys and values must be strings: {data!r}")
+        self._queue.put(_Metadata(name, dict(data)))
+
+    @property
+    def dropped(self) -> int:
+        """How many messages ``write`` has dropped: the queue was full, or the writer had failed."""
+        return sum(self._dropped.values())
+
+    @property
+    def dropped_by_topic(self) -> dict[str, int]:
+        """``dropped``, per topic; topics with no drops are absent."""
+        return dict(self._dropped)
+
+    @property
+    def error(self) -> Exception | None:
+        """Why the file could not be written, or None; ``close`` raises it as ``LogError``."""
+        return self._error
+
+    def close(self) -> int:
+        """Write what is queued, add ``log_stats``, finish the file; return ``dropped``.
+
+        Raises ``LogError`` (its cause the original error) if the file could
+        not be written. Calling it again does nothing but return ``dropped``.
         """
         if self._closed:
+            return self.dropped
+        self._closed = True
+        # Waits only while the queue is full, and the writer thread keeps
+        # taking items off it even after a failure.
+        self._queue.put(_STOP)
+        self._thread.join()
+        # The writer thread has ended: from here on this thread owns the writer.
+        try:
+            if self._error is None:
+                self._writer.add_metadata("log_stats", self._log_stats())
+                self._writer.finish()
+                self._file.flush()
+        except Exception as error:
+            self._error = error
+        if self._owns_file:
+            try:
+                self._file.close()
+            except OSError as error:  # its flush fails again after a failed write
+                self._error = self._error or error
+        if self._error is not None:
+            raise LogError(
+                f"could not write the run log {self._destination}: {self._error!r}"
+            ) from self._error
+        return self.dropped
+
+    def _check_open(self) -> None:
+        if self._closed:
             raise ValueError("cannot write to a closed McapLog")
+
+    def _run(self) -> None:
+        """The writer thread: the file's header, then every queued record until ``_STOP``."""
+        try:
+            self._writer.start(profile="", library="crane-hil")
+            self._file.flush()
+            while (item := self._queue.get()) is not _STOP:
+                if isinstance(item, _Metadata):
+                    self._writer.add_metadata(item.name, item.data)
+                else:
+                    self._add_message(*item)
+                # Hands a chunk to the OS as soon as mcap emits one (see
+                # CHUNK_SIZE); with nothing new in the buffer it costs little.
+                self._file.flush()
+        except Exception as error:  # kept for close() to raise: it must not pass unseen
+            self._error = error
+            # Keep emptying the queue: add_metadata() and close() wait for room.
+            while self._queue.get() is not _STOP:
+                pass
+
+    def _add_message(self, topic: str, t: float, data: bytes) -> None:
         channel_id = self._channel_ids.get(topic)
         if channel_id is None:
             channel_id = self._register(topic)
         stamp = round(t * 1e9)
-        data = orjson.dumps(message, option=_ORJSON_OPTIONS)
         self._writer.add_message(channel_id, log_time=stamp, data=data, publish_time=stamp)
-
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """Write a metadata record: a name and string-to-string key/values."""
-        self._writer.add_metadata(name, data)
-
-    def close(self) -> None:
-        """Finish the file (summary and index); calling it again does nothing."""
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+        self._written += 1
 
     def _register(self, topic: str) -> int:
-        schema = TOPICS.get(topic)
-        if schema is None:
-            raise ValueError(f"unknown topic {topic!r}; known topics: {sorted(TOPICS)}")
+        schema = TOPICS[topic]
         schema_id = self._writer.register_schema(
             name=schema["title"], encoding="jsonschema", data=orjson.dumps(schema)
         )
@@ -314,6 +521,13 @@ class McapLog:
         )
         self._channel_ids[topic] = channel_id
         return channel_id
+
+    def _log_stats(self) -> dict[str, str]:
+        """The ``log_stats`` record: messages written and dropped, in all and per topic."""
+        stats = {"messages": str(self._written), "dropped": str(self.dropped)}
+        for topic, count in sorted(self._dropped.items()):
+            stats[f"dropped {topic}"] = str(count)
+        return stats
 
 
 # --- Reading ----------------------------------------------------------------
@@ -324,10 +538,14 @@ class RunLog:
     """A whole run read back from its log.
 
     ``columns`` maps topic -> field -> array, exactly as ``series`` returns it.
+    ``complete`` is False when the file ends before its footer, as it does when
+    the writing process was killed: the run log then holds the messages of
+    every complete chunk, and no ``log_stats``.
     """
 
     metadata: dict[str, dict[str, str]]
     columns: dict[str, dict[str, np.ndarray]]
+    complete: bool
 
     @property
     def topics(self) -> set[str]:
@@ -349,25 +567,61 @@ class RunLog:
             ) from None
 
 
-# What mcap and orjson raise on a file that is not (or no longer) a valid log:
-# bad magic or records, a seek past the start of a file too short to hold a
-# footer, or a payload that is not JSON.
-_UNREADABLE = (McapError, OSError, struct.error, orjson.JSONDecodeError)
+# What reading a record raises when the end of the file cuts it off (or it is
+# damaged): a read past the end, a fixed-size field cut short, a string cut
+# inside a UTF-8 sequence, a chunk that fails its CRC or does not decompress.
+_CUT_OFF = (McapError, struct.error, UnicodeDecodeError, CRCValidationError, zstandard.ZstdError)
 
 
 def read_run(path: str | PathLike[str]) -> RunLog:
-    """Read a run log written by ``McapLog``; raise ``LogError`` if it is not one."""
+    """Read a run log written by ``McapLog``; raise ``LogError`` if it is not one.
+
+    The file is read front to back rather than through its index, so that a
+    log whose writer was killed (no summary, no footer, perhaps half a record
+    at the end) still gives every message of its complete chunks.
+    """
     with open(path, "rb") as stream:
-        try:
-            reader = make_reader(stream)
-            metadata = {record.name: dict(record.metadata) for record in reader.iter_metadata()}
-            messages: dict[str, list[dict]] = {}
-            for _, channel, message in reader.iter_messages(log_time_order=True):
-                messages.setdefault(channel.topic, []).append(orjson.loads(message.data))
-        except _UNREADABLE as error:
-            raise LogError(f"{path} is not a readable MCAP run log: {error}") from error
-    columns = {topic: _to_columns(topic_messages) for topic, topic_messages in messages.items()}
-    return RunLog(metadata=metadata, columns=columns)
+        metadata, messages, complete = _read_records(stream, path)
+    try:
+        decoded: dict[str, list[dict]] = {}
+        for topic, data in messages:
+            decoded.setdefault(topic, []).append(orjson.loads(data))
+    except orjson.JSONDecodeError as error:
+        raise LogError(f"{path} is not a run log: a message is not JSON: {error}") from error
+    columns = {topic: _to_columns(topic_messages) for topic, topic_messages in decoded.items()}
+    return RunLog(metadata=metadata, columns=columns, complete=complete)
+
+
+def _read_records(
+    stream: BinaryIO, path: str | PathLike[str]
+) -> tuple[dict[str, dict[str, str]], list[tuple[str, bytes]], bool]:
+    """The metadata records, every message as (topic, data) in log-time order, and
+    whether the file reached its footer.
+
+    Reading stops at the first record that cannot be read: in a log, that is
+    where the file was cut off. A file that fails before its header is not MCAP.
+    """
+    metadata: dict[str, dict[str, str]] = {}
+    topics: dict[int, str] = {}  # by channel id
+    messages: list[Message] = []
+    header_seen = complete = False
+    try:
+        for record in StreamReader(stream, validate_crcs=True).records:
+            if isinstance(record, Header):
+                header_seen = True
+            elif isinstance(record, Channel):
+                topics[record.id] = record.topic
+            elif isinstance(record, Message):
+                messages.append(record)
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Footer):
+                complete = True
+    except _CUT_OFF as error:
+        if not header_seen:
+            raise LogError(f"{path} is not a readable MCAP run log: {error!r}") from error
+    messages.sort(key=lambda message: message.log_time)  # stable: ties keep file order
+    return metadata, [(topics[m.channel_id], m.data) for m in messages], complete
 
 
 def _flatten(message: dict, prefix: str = "") -> dict[str, Any]:

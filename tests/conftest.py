@@ -75,7 +75,7 @@ def config_with(write_config):
 
 @pytest.fixture
 def one_blas_thread():
-    """The controller's products are small: a second BLAS thread only spins (see hil/simulation.py)."""
+    """The controller's products are small: a second BLAS thread only spins (see hil/runtime.py)."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):

@@ -18,7 +18,8 @@ from mcap.reader import make_reader
 from conftest import PAPER_YAML, REPO, TUNED_YAML
 from hil.mcap_log import read_run
 
-TOPICS = {"/plant/truth", "/crane/measurement", "/crane/reference", "/crane/command", "/controller/adaptation"}
+TOPICS = {"/plant/truth", "/crane/measurement", "/crane/reference", "/crane/command", "/controller/adaptation",
+          "/crane/timing"}
 SUMMARY_KEYS = {
     "settle_x1_s", "settle_x5_s", "max_abs_x3", "max_abs_x7", "max_abs_u1", "min_u2", "max_u2",
     "final_error", "iae_x1", "iae_x5", "control_energy", "steps", "state_source",

@@ -8,14 +8,16 @@ import pytest
 
 from drivers.base import DriverError
 from drivers.sim import SimulatedDriver
-from hil import build
+from hil import build, runtime
 from hil.loop import ControlLoop
 from hil.mcap_log import McapLog, read_run
-from hil.simulation import simulate
+from hil.pacing import LockstepPacer
+
 
 DURATION = 0.5
 TICKS = 500  # 0.5 s at 1 kHz
-PER_TICK_TOPICS = ("/plant/truth", "/crane/measurement", "/crane/reference", "/controller/adaptation")
+PER_TICK_TOPICS = ("/plant/truth", "/crane/measurement", "/crane/reference", "/controller/adaptation",
+                   "/crane/timing")
 ZERO_G_HAT = {"adaptive_fuzzy.initial.G_hat": [[0.0, 0.0]] * 4}
 POSITION_CHANNELS = {0: "trolley", 2: "swing_in_plane", 4: "slew", 6: "swing_out_of_plane"}
 
@@ -23,7 +25,7 @@ POSITION_CHANNELS = {0: "trolley", 2: "swing_in_plane", 4: "slew", 6: "swing_out
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory, paper_config):
     path = tmp_path_factory.mktemp("loop") / "paper.mcap"
-    sim = simulate(paper_config, log_path=path, duration_s=DURATION)
+    sim = runtime.run(paper_config, log_path=path, duration_s=DURATION)
     return sim, read_run(path)
 
 
@@ -100,10 +102,12 @@ def test_truth_is_logged_at_the_measurements_time(paper_run, paper_config):
 
 def test_lqr_writes_no_adaptation(tmp_path, paper_config):
     path = tmp_path / "lqr.mcap"
-    sim = simulate(paper_config, controller_kind="lqr", log_path=path, duration_s=0.2)
+    sim = runtime.run(paper_config, controller_kind="lqr", log_path=path, duration_s=0.2)
     assert sim.result.fault is None
     run = read_run(path)
-    assert run.topics == {"/plant/truth", "/crane/measurement", "/crane/reference", "/crane/command"}
+    assert "/controller/adaptation" not in run.topics
+    assert run.topics >= {"/plant/truth", "/crane/measurement", "/crane/reference", "/crane/command",
+                          "/crane/timing"}
     assert len(run.series("/crane/measurement")["t"]) == 200
     np.testing.assert_array_equal(run.series("/crane/command")["u_applied"][-1], [0.0, 0.0])
     assert run.metadata["config"]["controller"] == "lqr"
@@ -113,7 +117,7 @@ def test_voltages_are_clipped_to_the_limit(tmp_path, config_with):
     limit = 0.02
     config = config_with({"safety.voltage_limit_v": [limit, limit]})
     path = tmp_path / "clipped.mcap"
-    assert simulate(config, log_path=path, duration_s=0.3).result.fault is None
+    assert runtime.run(config, log_path=path, duration_s=0.3).result.fault is None
     command = read_run(path).series("/crane/command")
     requested, applied = command["u_requested"], command["u_applied"]
     assert np.abs(requested).max() > limit  # the limit really was in the way
@@ -124,7 +128,7 @@ def test_voltages_are_clipped_to_the_limit(tmp_path, config_with):
 def test_non_finite_control_takes_the_fault_path(tmp_path, config_with):
     config = config_with(ZERO_G_HAT)
     path = tmp_path / "fault.mcap"
-    sim = simulate(config, log_path=path, duration_s=DURATION)
+    sim = runtime.run(config, log_path=path, duration_s=DURATION)
     assert sim.result.fault is not None and "not finite" in sim.result.fault
     assert "SafetyFault" in sim.result.fault
     assert sim.result.steps < TICKS
@@ -137,16 +141,15 @@ def test_non_finite_control_takes_the_fault_path(tmp_path, config_with):
 
 
 def loop_for(config, driver, log=None):
-    period = config.control_period_s
     return ControlLoop(driver, build.sensing(config), build.reference(config), build.controller(config),
-                       build.safety(config), period, log=log)
+                       build.safety(config), LockstepPacer(config.control_period_s), log=log)
 
 
 def test_fault_writes_zero_volts_to_the_driver(config_with):
     config = config_with(ZERO_G_HAT)
-    driver = SimulatedDriver(build.plant_config(config), config.control_period_s)
+    driver = build.driver(config, realtime=False)
     driver.crane.apply((3.0, -3.0))
-    result = asyncio.run(loop_for(config, driver).run_lockstep(DURATION))
+    result = asyncio.run(loop_for(config, driver).run(DURATION))
     assert "not finite" in result.fault
     assert driver.crane.voltages == [0.0, 0.0]
 
@@ -154,8 +157,8 @@ def test_fault_writes_zero_volts_to_the_driver(config_with):
 class FailingDriver(SimulatedDriver):
     """The simulated crane whose bus dies at a given time (a driver reports faults by raising)."""
 
-    def __init__(self, plant, period_s, fail_at_s):
-        super().__init__(plant, period_s)
+    def __init__(self, context, fail_at_s):
+        super().__init__(context)
         self.fail_at_s = fail_at_s
         self.closed = 0
 
@@ -170,10 +173,10 @@ class FailingDriver(SimulatedDriver):
 
 
 def test_driver_fault_mid_run_stops_with_zero_volts(tmp_path, paper_config):
-    driver = FailingDriver(build.plant_config(paper_config), paper_config.control_period_s, fail_at_s=0.2)
+    driver = FailingDriver(build.driver(paper_config, realtime=False).context, fail_at_s=0.2)
     path = tmp_path / "driver-fault.mcap"
     with McapLog(path) as log:
-        result = asyncio.run(loop_for(paper_config, driver, log).run_lockstep(DURATION))
+        result = asyncio.run(loop_for(paper_config, driver, log).run(DURATION))
     assert result.fault == "DriverError: encoder bus timed out"
     assert result.steps == 200
     assert driver.closed == 1

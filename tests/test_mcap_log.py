@@ -48,6 +48,22 @@ def sample_messages(t: float) -> dict[str, dict]:
             "vartheta": np.eye(4) * (k + 1),
             "G_hat": np.arange(8.0).reshape(4, 2) + k,
         },
+        "/crane/timing": {
+            "t": t,
+            "dt_s": 0.001,
+            "lateness_s": 2e-6 * k,
+            "read_s": 1.5e-5,
+            "update_s": np.float64(4.1e-5),
+            "write_s": 1e-5,
+            "total_s": 7e-5,
+            "missed_ticks": k,
+        },
+        "/crane/safety": {
+            "t": t,
+            "event": "voltage_clamped",
+            "detail": f"u1 (trolley): {12.0 + k} V clamped to 10 V",
+            "fault": k == 2,
+        },
     }
 
 
@@ -224,10 +240,11 @@ def test_metadata_round_trips(tmp_path):
     versions = {"numpy": np.__version__, "crane-hil": "0.1.0"}
     with McapLog(path, metadata={"config": config}) as log:
         log.add_metadata("versions", versions)
+    stats = {"messages": "0", "dropped": "0"}
     with open(path, "rb") as stream:
         records = {r.name: r.metadata for r in make_reader(stream).iter_metadata()}
-    assert records == {"config": config, "versions": versions}
-    assert read_run(path).metadata == {"config": config, "versions": versions}
+    assert records == {"config": config, "versions": versions, "log_stats": stats}
+    assert read_run(path).metadata == records
 
 
 @pytest.mark.parametrize("content", [b"", b"t,x1\n0.0,0.0\n" * 10], ids=["empty", "csv"])

@@ -1,15 +1,12 @@
-"""Sensing (counts -> x_hat) and the safety layer (limits, non-finite outputs)."""
+"""Sensing: encoder counts -> x_hat. (The safety layer's tests are in test_safety.py.)"""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
-from hil.build import safety, sensing
-from hil.safety import SafetyFault, SafetyLayer
+from hil.build import sensing
 from hil.sensing import Sensing
 
 # All different, so a channel read with another's resolution shows.
@@ -62,48 +59,3 @@ def test_build_wires_sensing_to_the_configs_encoders(config_with):
         ["trolley", "slew", "cable", "swing_in_plane", "swing_out_of_plane"], CPU))})
     x_hat = sensing(config).update((246, 595, 6750, -21, 39), DT)
     np.testing.assert_allclose(x_hat[0::2], [246 / CPU[0], -21 / CPU[3], 595 / CPU[1], 39 / CPU[4]], rtol=1e-15)
-
-
-# --- SafetyLayer --------------------------------------------------------------------------------
-
-
-def test_clips_to_the_limits():
-    layer = SafetyLayer([10.0, 5.0])
-    np.testing.assert_array_equal(layer.apply(np.array([20.0, -7.0])), [10.0, -5.0])
-    np.testing.assert_array_equal(layer.apply(np.array([-10.5, 5.5])), [-10.0, 5.0])
-    np.testing.assert_array_equal(layer.apply(np.array([3.25, -4.5])), [3.25, -4.5])
-    np.testing.assert_array_equal(layer.zero(), [0.0, 0.0])
-
-
-def test_build_uses_the_configs_limits(config_with):
-    layer = safety(config_with({"safety.voltage_limit_v": [1.5, 0.25]}))
-    np.testing.assert_array_equal(layer.apply(np.array([3.0, -3.0])), [1.5, -0.25])
-
-
-@pytest.mark.parametrize("u, named", [
-    ([math.nan, 0.0], "nan"), ([0.0, math.nan], "nan"),
-    ([math.inf, 1.0], "inf"), ([1.0, -math.inf], "-inf"),
-])
-def test_non_finite_output_is_a_fault_naming_it(u, named):
-    layer = SafetyLayer([10.0, 10.0])
-    with pytest.raises(SafetyFault, match="not finite") as raised:
-        layer.apply(np.array(u))
-    assert named in str(raised.value)
-
-
-@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True),
-       st.floats(min_value=1e-3, max_value=1e3), st.floats(min_value=1e-3, max_value=1e3))
-def test_applied_voltage_is_never_above_the_limit(u1, u2, limit1, limit2):
-    layer = SafetyLayer([limit1, limit2])
-    try:
-        applied = layer.apply(np.array([u1, u2]))
-    except SafetyFault:
-        assert not (math.isfinite(u1) and math.isfinite(u2))
-        return
-    assert math.isfinite(u1) and math.isfinite(u2)
-    assert abs(applied[0]) <= limit1 and abs(applied[1]) <= limit2
-    # Inside the limits the request passes unchanged.
-    if abs(u1) <= limit1:
-        assert applied[0] == u1
-    if abs(u2) <= limit2:
-        assert applied[1] == u2

@@ -1,0 +1,129 @@
+"""One run, wired and driven: build everything from a config, run the loop, finish the log.
+
+Lockstep (the default for the simulated crane) runs as fast as it computes; real time paces
+the loop with a timer or the driver. SIGINT and SIGTERM stop a run cleanly (0 V, the log
+finished); a second SIGINT aborts the tick in progress, still with 0 V and the log closed.
+"""
+from __future__ import annotations
+
+import asyncio
+import platform
+import signal
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import metadata as package_metadata
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from hil import build
+from hil.config import Config, resolved_yaml
+from hil.loop import ControlLoop, RunResult
+from hil.mcap_log import McapLog
+from hil.pacing import DriverPacer, LockstepPacer, SleepPacer, TimerPacer
+
+PACERS = {"lockstep": LockstepPacer, "timer": TimerPacer, "driver": DriverPacer, "sleep": SleepPacer}
+
+_PACKAGES = ("crane-hil", "numpy", "scipy", "mcap", "orjson", "pydantic", "python-can", "pyyaml")
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            found[name] = package_metadata.version(name)
+        except package_metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def run_metadata(config: Config, controller_kind: str, realtime: bool) -> dict[str, dict[str, str]]:
+    """The MCAP metadata records of a run: the resolved config, versions, the (47) check."""
+    records = {
+        "config": {"yaml": resolved_yaml(config), "controller": controller_kind,
+                   "mode": "realtime" if realtime else "lockstep"},
+        "versions": versions(),
+    }
+    if controller_kind == "adaptive_fuzzy":
+        eigenvalues = build.riccati_check(config.adaptive_fuzzy)
+        records["riccati"] = {
+            "P": config.adaptive_fuzzy.P,
+            "max_eigenvalue_per_block": " ".join(f"{v:.6g}" for v in eigenvalues),
+            "holds_per_block": " ".join(str(v <= 0.0).lower() for v in eigenvalues),
+        }
+    return records
+
+
+@dataclass
+class Run:
+    result: RunResult
+    log_path: Path | None
+    dropped_messages: int
+
+
+def run(config: Config, controller_kind: str | None = None, log_path: str | Path | None = None,
+        duration_s: float | None = None, realtime: bool = False, on_second=None,
+        handle_signals: bool = False) -> Run:
+    """Build and run the closed loop; returns when the duration ends, a stop or a fault."""
+    kind = controller_kind or config.controller
+    pacing = config.runtime.pacing if realtime else "lockstep"
+    driver = build.driver(config, realtime=realtime)
+    period = config.control_period_s
+    pacer = PACERS[pacing](period)
+    log = McapLog(log_path, metadata=run_metadata(config, kind, realtime)) if log_path else None
+    loop = ControlLoop(driver, build.sensing(config), build.reference(config),
+                       build.controller(config, kind), build.safety(config), pacer,
+                       gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),
+                       log=log, overrun_warning_interval_s=config.runtime.overrun_warning_interval_s)
+    try:
+        with _realtime_settings(realtime):
+            result = asyncio.run(_drive(loop, duration_s or config.duration_s, on_second,
+                                        handle_signals))
+    finally:
+        dropped = log.close() if log is not None else 0
+    return Run(result, Path(log_path) if log_path else None, dropped)
+
+
+async def _drive(loop: ControlLoop, duration, on_second, handle_signals: bool) -> RunResult:
+    if not handle_signals:
+        return await loop.run(duration, on_second)
+    task = asyncio.current_task()
+    event_loop = asyncio.get_running_loop()
+    interrupts = 0
+
+    def on_sigint():
+        nonlocal interrupts
+        interrupts += 1
+        if interrupts == 1:
+            loop.request_stop("SIGINT")
+        else:
+            task.cancel()  # the loop's finally still writes 0 V and closes the driver
+
+    event_loop.add_signal_handler(signal.SIGINT, on_sigint)
+    event_loop.add_signal_handler(signal.SIGTERM, loop.request_stop, "SIGTERM")
+    try:
+        return await loop.run(duration, on_second)
+    except asyncio.CancelledError:
+        return RunResult(loop.timing.ticks, loop.t, None, "second SIGINT", loop.timing)
+    finally:
+        event_loop.remove_signal_handler(signal.SIGINT)
+        event_loop.remove_signal_handler(signal.SIGTERM)
+
+
+@contextmanager
+def _realtime_settings(realtime: bool):
+    """One BLAS thread always; in real time also a short GIL switch interval.
+
+    The step's products are small, and a second OpenBLAS thread spinning on the other core made
+    the rank-1 update four times slower. The log's writer thread holds the GIL for up to the
+    switch interval (5 ms by default) at a time, longer than a whole control period.
+    """
+    interval = sys.getswitchinterval()
+    with threadpool_limits(limits=1):
+        if realtime:
+            sys.setswitchinterval(0.0002)
+        try:
+            yield
+        finally:
+            sys.setswitchinterval(interval)

@@ -1,0 +1,314 @@
+"""The real-time runtime: pacing and missed ticks, the fault path, the driver registry, the
+simulated driver's real-time plant and watchdog. No test depends on how fast this machine is:
+clocks are injected, or only bounds that physics guarantees are asserted."""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from drivers.base import Driver, DriverContext, DriverOptionError
+from drivers.periodic import PeriodicTimer
+from drivers.plant import SimulatedCrane
+from drivers.registry import available, driver_class
+from drivers.sim import SimulatedDriver
+from hil import build
+from hil.loop import ControlLoop
+from hil.mcap_log import McapLog, read_run
+from hil.pacing import LockstepPacer
+
+
+class ScriptedPacer:
+    """A pacer whose deadlines expire as scripted: [1, 1, 3] = on time, on time, two missed."""
+
+    measures_lateness = True
+
+    def __init__(self, period_s, expirations, extra_delay_s=None):
+        self.period_s = period_s
+        self.expirations = list(expirations)
+        self.extra_delay_s = extra_delay_s or {}
+        self.index = -1
+        self.waits = 0
+
+    def start(self):
+        return 0.0
+
+    async def wait(self):
+        if not self.expirations:
+            raise asyncio.CancelledError  # not reached: the tests stop by duration
+        expired = self.expirations.pop(0)
+        self.index += expired
+        self.waits += 1
+        return expired
+
+    def now(self):
+        return self.index * self.period_s + self.extra_delay_s.get(self.waits, 0.0)
+
+    def close(self):
+        pass
+
+
+class RecordingController:
+    """The config's controller, remembering the dt it was stepped with."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.dts = []
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, x, x_d, xdd_d, dt):
+        self.dts.append(dt)
+        return self.inner.step(x, x_d, xdd_d, dt)
+
+
+def make_loop(config, pacer, driver=None, controller=None, log=None, gap_limit_s=0.05):
+    return ControlLoop(driver or build.driver(config, realtime=False), build.sensing(config),
+                       build.reference(config), controller or build.controller(config),
+                       build.safety(config), pacer, gap_limit_s=gap_limit_s, log=log)
+
+
+def test_missed_deadlines_are_counted_and_skipped(paper_config):
+    period = paper_config.control_period_s
+    expirations = [1, 1, 3, 1, 2, 1, 1]
+    pacer = ScriptedPacer(period, expirations)
+    controller = RecordingController(build.controller(paper_config))
+    loop = make_loop(paper_config, pacer, controller=controller)
+    duration = (sum(expirations) - 1) * period  # the last scripted deadline ends the run
+    result = asyncio.run(loop.run(duration))
+    assert result.fault is None
+    assert result.steps == len(expirations) - 1  # one tick per wait: none run back to back
+    assert result.timing.missed == (3 - 1) + (2 - 1)
+    # dt is the time that really passed: 1, 3 and 2 periods where deadlines were skipped.
+    np.testing.assert_allclose(controller.dts, np.array([1, 1, 3, 1, 2, 1]) * period)
+
+
+def test_a_gap_over_the_limit_is_a_fault_with_zero_volts(paper_config, tmp_path):
+    period = paper_config.control_period_s
+    pacer = ScriptedPacer(period, [1] * 50, extra_delay_s={20: 0.2})  # the host paused 200 ms
+    path = tmp_path / "gap.mcap"
+    with McapLog(path) as log:
+        loop = make_loop(paper_config, pacer, log=log)
+        result = asyncio.run(loop.run(1.0))
+    assert result.fault is not None and "LoopGap" in result.fault
+    run = read_run(path)
+    safety = run.series("/crane/safety")
+    assert list(safety["event"][safety["fault"]]) == ["loop_gap"]
+    np.testing.assert_array_equal(run.series("/crane/command")["u_applied"][-1], [0.0, 0.0])
+    assert loop.driver.crane.voltages == [0.0, 0.0]
+
+
+def test_every_fault_cause_leaves_zero_volts_and_a_record(config_with, tmp_path):
+    cases = {
+        "swing_trip": config_with({"safety.swing_trip_rad": 0.005}),
+        "controller_fault": config_with({"adaptive_fuzzy.initial.G_hat": [[0.0, 0.0]] * 4}),
+    }
+    for event, config in cases.items():
+        path = tmp_path / f"{event}.mcap"
+        with McapLog(path) as log:
+            loop = make_loop(config, LockstepPacer(config.control_period_s), log=log)
+            result = asyncio.run(loop.run(5.0))
+        assert result.fault is not None, event
+        run = read_run(path)
+        safety = run.series("/crane/safety")
+        assert event in list(safety["event"][safety["fault"]]), (event, list(safety["event"]))
+        np.testing.assert_array_equal(run.series("/crane/command")["u_applied"][-1], [0.0, 0.0])
+        assert loop.driver.crane.voltages == [0.0, 0.0]
+
+
+class RaisingController:
+    def reset(self):
+        pass
+
+    def step(self, x, x_d, xdd_d, dt):
+        raise ZeroDivisionError("a bug in a controller")
+
+
+class FrozenDriver(SimulatedDriver):
+    """Its sample time stops advancing after 0.1 s: a bus that went quiet."""
+
+    async def read(self):
+        measurement = await super().read()
+        return measurement._replace(t=min(measurement.t, 0.1))
+
+
+def test_controller_exception_and_stale_measurement_are_faults(paper_config):
+    period = paper_config.control_period_s
+    loop = make_loop(paper_config, LockstepPacer(period), controller=RaisingController())
+    result = asyncio.run(loop.run(1.0))
+    assert "ControllerFault" in result.fault and "a bug in a controller" in result.fault
+    assert result.steps == 0
+
+    context = build.driver(paper_config, realtime=False).context
+    loop = make_loop(paper_config, LockstepPacer(period), driver=FrozenDriver(context))
+    result = asyncio.run(loop.run(1.0))
+    assert result.fault is not None and "stale_measurement" in result.fault
+    stale_after = paper_config.safety.stale_after_s
+    assert 0.1 + stale_after - 2 * period <= result.t_end <= 0.1 + stale_after + 2 * period
+    assert loop.driver.crane.voltages == [0.0, 0.0]
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def realtime_driver(config, clock, pacing="timer"):
+    context = DriverContext(period_s=config.control_period_s, pacing=pacing, realtime=True,
+                            plant=build.plant_config(config))
+    return SimulatedDriver(context, watchdog_s=0.05, clock=clock)
+
+
+def test_realtime_plant_lives_through_the_elapsed_wall_time(paper_config):
+    clock = FakeClock()
+    driver = realtime_driver(paper_config, clock)
+
+    async def scenario():
+        await driver.configure()
+        await driver.activate()
+        await driver.write(np.array([0.5, 0.0]))
+        clock.now += 0.037  # a 37 ms gap in the loop
+        return await driver.read()
+
+    measurement = asyncio.run(scenario())
+    assert measurement.t == pytest.approx(0.037, abs=1e-9)
+    reference = SimulatedCrane(build.plant_config(paper_config))
+    reference.apply((0.5, 0.0))
+    reference.advance_to(0.037)
+    np.testing.assert_allclose(driver.ground_truth(), reference.truth(), rtol=0, atol=1e-15)
+
+
+def test_the_drive_watchdog_drops_the_motors_when_writes_stop(paper_config):
+    clock = FakeClock()
+    driver = realtime_driver(paper_config, clock)
+
+    async def scenario():
+        await driver.configure()
+        await driver.activate()
+        await driver.write(np.array([2.0, -1.0]))
+        clock.now += 0.2  # the loop stopped writing for 200 ms (e.g. SIGSTOP)
+        await driver.read()
+
+    asyncio.run(scenario())
+    assert driver.crane.voltages == [0.0, 0.0]
+    assert driver.watchdog_trips == 1
+    # The plant had the command for exactly the watchdog time, then 0 V.
+    reference = SimulatedCrane(build.plant_config(paper_config))
+    reference.apply((2.0, -1.0))
+    reference.advance_to(0.05)
+    reference.apply((0.0, 0.0))
+    reference.advance_to(0.2)
+    np.testing.assert_allclose(driver.ground_truth(), reference.truth(), rtol=0, atol=1e-15)
+
+
+def test_driver_pacing_samples_on_the_drivers_own_clock(paper_config):
+    driver = realtime_driver(paper_config, time.monotonic, pacing="driver")
+    period = paper_config.control_period_s
+
+    async def scenario():
+        await driver.configure()
+        await driver.activate()
+        samples = []
+        for _ in range(5):
+            samples.append((await driver.read()).t)
+            time.sleep(2.5 * period)  # an overrun: the board's clock does not wait for us
+        return samples
+
+    samples = np.array(asyncio.run(scenario()))
+    steps = samples / period
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)  # on the sample grid
+    assert np.all(np.diff(steps) >= 3)  # samples that passed during the overrun were skipped
+
+
+def test_periodic_timer_counts_the_periods_it_missed():
+    async def scenario():
+        timer = PeriodicTimer(0.001)
+        timer.start()
+        await timer.wait()
+        time.sleep(0.006)  # block the event loop for six periods
+        missed = await timer.wait()
+        timer.close()
+        return missed
+
+    assert asyncio.run(scenario()) >= 6
+
+
+def test_sim_driver_refuses_unknown_options_and_pacing(paper_config):
+    context = build.driver(paper_config, realtime=False).context
+    with pytest.raises(DriverOptionError, match="unknown option"):
+        SimulatedDriver(context, wathcdog_s=0.1)
+    with pytest.raises(DriverOptionError, match="pacing"):
+        SimulatedDriver(dataclasses.replace(context, pacing="sync-frame"))
+    with pytest.raises(DriverOptionError, match="watchdog_s"):
+        SimulatedDriver(context, watchdog_s=0.0)
+
+
+def test_registry_knows_the_builtins_and_refuses_unknown_names():
+    assert "sim" in available()
+    assert driver_class("sim") is SimulatedDriver
+    with pytest.raises(LookupError, match="available: sim"):
+        driver_class("no-such-driver")
+
+
+ENTRY_POINT_DRIVER = '''
+from drivers.sim import SimulatedDriver
+
+
+class LabDriver(SimulatedDriver):
+    """A third party's driver: here, the simulated crane under another name."""
+'''
+
+
+def install_entry_point_driver(root):
+    """A real distribution on sys.path declaring a crane_hil.drivers entry point."""
+    (root / "lab_crane_driver.py").write_text(ENTRY_POINT_DRIVER)
+    info = root / "lab_crane_driver-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lab-crane-driver\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[crane_hil.drivers]\nlab = lab_crane_driver:LabDriver\n")
+
+
+def test_a_driver_registered_through_an_entry_point_is_found(tmp_path, monkeypatch):
+    install_entry_point_driver(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert "lab" in available()
+    cls = driver_class("lab")
+    assert cls.__name__ == "LabDriver" and issubclass(cls, Driver)
+
+
+def test_the_cli_runs_an_entry_point_driver(tmp_path, write_config):
+    plugin = tmp_path / "plugin"
+    plugin.mkdir()
+    install_entry_point_driver(plugin)
+    config = write_config({"driver.name": "lab"})
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin), str(REPO)])}
+    result = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(config), "--duration", "0.2",
+                             "--json"], cwd=REPO, env=environment, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert '"steps": 201' in result.stdout
+    listed = subprocess.run([sys.executable, "-m", "hil.cli", "drivers"], cwd=REPO, env=environment,
+                            capture_output=True, text=True, timeout=60)
+    assert listed.stdout.split() == ["sim", "lab"]
+
+
+def test_a_driver_error_is_a_driver_fault(paper_config):
+    class DeadBus(SimulatedDriver):
+        async def write(self, voltages):
+            raise OSError("bus off")
+
+    context = build.driver(paper_config, realtime=False).context
+    loop = make_loop(paper_config, LockstepPacer(paper_config.control_period_s), driver=DeadBus(context))
+    result = asyncio.run(loop.run(1.0))
+    assert result.fault.startswith("DriverError: write failed") and "bus off" in result.fault

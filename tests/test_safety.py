@@ -1,0 +1,522 @@
+"""The safety layer: faults, clipping, slew-rate limit, limit switches, soft limits, events.
+
+Every test drives a real `SafetyLayer` the way the control loop does: one `apply` per tick,
+with explicit times (nothing sleeps), and reads back what it would send to the motors.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import pickle
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hil.safety import SafetyEvent, SafetyFault, SafetyLayer, SafetyLimits
+
+DT = 1e-3
+NO_SWITCH = (False, False, False, False)
+TROLLEY, SLEW = 0, 1
+# The two axes' limits differ, so a value checked against the other axis's limit shows.
+RIG = SafetyLimits(
+    voltage_limit_v=(10.0, 5.0),
+    slew_rate_v_per_s=None,  # off unless a test is about it, so each step can be seen alone
+    trolley_soft_m=(-0.45, 0.45),
+    slew_soft_rad=(-2.2, 2.2),
+    trolley_switch_m=(-0.5, 0.5),
+    slew_switch_rad=(-2.265, 2.265),
+    switch_hysteresis_m=0.005,
+    switch_hysteresis_rad=0.02,
+    swing_trip_rad=0.35,
+    stale_after_s=0.05,
+)
+# With the soft limits out of the way, for the tests of the switches.
+SWITCHES_ONLY = dataclasses.replace(RIG, trolley_soft_m=(-1.0, 1.0), slew_soft_rad=(-3.0, 3.0))
+POSITION_INDEX = {TROLLEY: 0, SLEW: 4}  # x1, x5 in x_hat
+
+
+class Loop:
+    """Calls `apply` as the control loop does: t and the sample time advance by dt each tick."""
+
+    def __init__(self, limits: SafetyLimits = RIG):
+        self.layer = SafetyLayer(limits)
+        self.t = 0.0
+
+    def tick(self, u=(0.0, 0.0), x1=0.0, x5=0.0, switches=NO_SWITCH, dt=DT, x_hat=None) -> list[float]:
+        """The voltages sent this tick (a copy: the layer's buffer is overwritten next tick)."""
+        self.t += DT
+        if x_hat is None:
+            x_hat = [x1, 0.0, 0.0, 0.0, x5, 0.0, 0.0, 0.0]
+        applied = self.layer.apply(self.t, np.array(u, dtype=float), np.array(x_hat, dtype=float),
+                                   switches, self.t, dt)
+        return applied.tolist()
+
+    def at(self, axis: int, position: float, u: float, switches=NO_SWITCH) -> float:
+        """The voltage sent on one axis for command u at this position (the other axis idle, at 0)."""
+        command = [0.0, 0.0]
+        command[axis] = u
+        where = {"x1": position} if axis == TROLLEY else {"x5": position}
+        return self.tick(command, switches=switches, **where)[axis]
+
+    def events(self, name: str | None = None) -> list[SafetyEvent]:
+        return [e for e in self.layer.pop_events() if name is None or e.event == name]
+
+
+def x_with(**entries) -> list[float]:
+    """An x_hat at rest at 0 but for the given entries, e.g. x_with(x3=0.1)."""
+    x = [0.0] * 8
+    for name, value in entries.items():
+        x[int(name[1:]) - 1] = value
+    return x
+
+
+# --- Requests inside every limit pass unchanged ---------------------------------------------------
+
+
+def test_a_request_inside_every_limit_passes_unchanged_in_a_buffer_of_the_layers():
+    layer = SafetyLayer(RIG)
+    first = layer.apply(0.0, np.array([3.25, -4.5]), np.zeros(8), NO_SWITCH, 0.0, DT)
+    assert first.tolist() == [3.25, -4.5]
+    second = layer.apply(DT, np.array([-1.0, 2.0]), np.zeros(8), NO_SWITCH, DT, DT)
+    assert second is first and second.tolist() == [-1.0, 2.0]
+    assert layer.pop_events() == []
+    assert layer.voltage_limit == (10.0, 5.0)
+
+
+# --- (1) Non-finite values are faults -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("u, named", [
+    ([math.nan, 0.0], "u1 = nan"), ([0.0, math.nan], "u2 = nan"),
+    ([math.inf, 1.0], "u1 = inf"), ([1.0, -math.inf], "u2 = -inf"),
+])
+def test_a_non_finite_request_is_a_controller_fault_naming_it(u, named):
+    loop = Loop()
+    with pytest.raises(SafetyFault, match="controller_fault: controller output is not finite") as raised:
+        loop.tick(u)
+    assert raised.value.event == "controller_fault" and named in raised.value.detail
+    [event] = loop.events()
+    assert event == SafetyEvent(loop.t, "controller_fault", raised.value.detail, True)
+
+
+@pytest.mark.parametrize("entries, named", [
+    ({"x1": math.nan}, "x1 = nan"), ({"x3": math.inf}, "x3 = inf"), ({"x8": -math.inf}, "x8 = -inf"),
+])
+def test_a_non_finite_state_estimate_is_a_sensor_fault_naming_it(entries, named):
+    loop = Loop()
+    with pytest.raises(SafetyFault, match="sensor_fault: state estimate is not finite") as raised:
+        loop.tick((1.0, 1.0), x_hat=x_with(**entries))
+    assert named in raised.value.detail
+    assert [(e.event, e.fault) for e in loop.events()] == [("sensor_fault", True)]
+
+
+# --- (2) A stale measurement is a fault -----------------------------------------------------------
+
+
+def call(layer: SafetyLayer, t: float, sample_time: float) -> None:
+    layer.apply(t, np.array([1.0, 1.0]), np.zeros(8), NO_SWITCH, sample_time, DT)
+
+
+def test_a_sample_time_stuck_trips_after_stale_after_s_and_not_before():
+    layer = SafetyLayer(RIG)  # stale_after_s = 0.05
+    call(layer, 0.0, 7.0)  # the first sample is fresh
+    for t in (0.01, 0.03, 0.05):  # the same sample time again, for up to exactly 0.05 s
+        call(layer, t, 7.0)
+    with pytest.raises(SafetyFault, match="stale_measurement") as raised:
+        call(layer, 0.0501, 7.0)
+    assert "7.0" in raised.value.detail
+    assert layer.pop_events()[-1].event == "stale_measurement"
+
+
+def test_an_advancing_sample_time_restarts_the_stale_clock():
+    layer = SafetyLayer(RIG)
+    call(layer, 0.0, 1.0)
+    call(layer, 0.04, 1.0)
+    call(layer, 0.04, 1.001)  # fresh at t = 0.04
+    call(layer, 0.09, 1.001)  # 0.05 s since: not yet
+    with pytest.raises(SafetyFault, match="stale_measurement"):
+        call(layer, 0.0901, 1.001)
+
+
+def test_a_sample_time_going_back_is_not_fresh():
+    layer = SafetyLayer(RIG)
+    call(layer, 0.0, 5.0)
+    call(layer, 0.03, 4.0)
+    with pytest.raises(SafetyFault, match="stale_measurement"):
+        call(layer, 0.06, 4.5)  # still older than 5.0, the newest seen at t = 0
+
+
+# --- (3) Swing trip -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, label", [("x3", "in-plane"), ("x7", "out-of-plane")])
+@pytest.mark.parametrize("angle", [0.36, -0.36])
+def test_a_swing_beyond_the_trip_angle_is_a_fault_naming_the_angle(name, label, angle):
+    loop = Loop()  # swing_trip_rad = 0.35
+    assert loop.tick((1.0, 1.0), x_hat=x_with(**{name: math.copysign(0.35, angle)})) == [1.0, 1.0]
+    with pytest.raises(SafetyFault, match="swing_trip") as raised:
+        loop.tick((1.0, 1.0), x_hat=x_with(**{name: angle}))
+    assert f"{name} ({label} swing) = {angle}" in raised.value.detail
+
+
+def test_no_swing_trip_when_it_is_off():
+    loop = Loop(dataclasses.replace(RIG, swing_trip_rad=None))
+    assert loop.tick((1.0, 1.0), x_hat=x_with(x3=1.0, x7=-1.0)) == [1.0, 1.0]
+
+
+# --- Faults are sticky ----------------------------------------------------------------------------
+
+
+def test_after_a_fault_every_apply_raises_until_reset():
+    loop = Loop()
+    with pytest.raises(SafetyFault):
+        loop.tick((math.nan, 0.0))
+    for _ in range(3):  # a perfectly good request now is refused, naming the first cause
+        with pytest.raises(SafetyFault, match="faulted") as raised:
+            loop.tick((1.0, 1.0))
+        assert raised.value.event == "faulted" and "controller_fault" in raised.value.detail
+    assert loop.layer.zero().tolist() == [0.0, 0.0]  # stopping still works
+    loop.layer.reset()
+    assert loop.tick((1.0, 1.0)) == [1.0, 1.0]
+
+
+def test_the_fault_names_event_and_detail_and_survives_pickling():
+    fault = SafetyFault("swing_trip", "x3 = 0.4 rad")
+    assert str(fault) == "swing_trip: x3 = 0.4 rad"
+    copy = pickle.loads(pickle.dumps(fault))
+    assert (copy.event, copy.detail, str(copy)) == ("swing_trip", "x3 = 0.4 rad", str(fault))
+
+
+# --- (4) Voltage limits ---------------------------------------------------------------------------
+
+
+def test_clips_each_axis_to_its_own_limit():
+    loop = Loop()  # 10 V trolley, 5 V slew
+    assert loop.tick((20.0, -7.0)) == [10.0, -5.0]
+    assert loop.tick((-10.5, 5.5)) == [-10.0, 5.0]
+    assert loop.tick((10.0, -5.0)) == [10.0, -5.0]
+
+
+def test_clamping_is_recorded_when_it_starts_with_the_request():
+    loop = Loop()
+    for _ in range(5):
+        loop.tick((20.0, 1.0))
+    [event] = loop.events()
+    assert event.event == "voltage_clamped" and not event.fault
+    assert "u1" in event.detail and "20" in event.detail
+    loop.tick((1.0, 1.0))  # clamping ends: nothing recorded
+    assert loop.events() == []
+    loop.tick((1.0, -6.0))  # and starts again, on the other axis
+    [event] = loop.events()
+    assert event.event == "voltage_clamped" and "u2" in event.detail and "-6" in event.detail
+
+
+# --- (5) Slew-rate limit --------------------------------------------------------------------------
+
+RAMPED = dataclasses.replace(RIG, slew_rate_v_per_s=(100.0, 100.0), voltage_limit_v=(10.0, 10.0))
+
+
+def test_a_step_to_10_v_at_100_v_per_s_takes_a_tenth_of_a_second():
+    loop = Loop(RAMPED)
+    sent = [loop.tick((10.0, -10.0)) for _ in range(150)]  # 1 ms ticks
+    trolley = np.array([s[0] for s in sent])
+    np.testing.assert_allclose(trolley[:100], 0.1 * np.arange(1, 101), rtol=1e-9)
+    assert trolley[98] < 9.95  # not there before 0.1 s
+    assert trolley[99] == pytest.approx(10.0, abs=1e-9)  # there at 0.1 s
+    assert trolley[-1] == 10.0 and sent[-1][1] == -10.0
+    assert np.all(np.diff(np.concatenate([[0.0], trolley])) <= 0.1 * (1 + 1e-12))
+
+
+def test_the_ramp_down_from_10_to_minus_10_v_takes_two_tenths_of_a_second():
+    loop = Loop(RAMPED)
+    while loop.tick((10.0, 0.0))[0] < 10.0:
+        pass
+    down = [loop.tick((-10.0, 0.0))[0] for _ in range(200)]
+    assert down[0] == pytest.approx(9.9)
+    assert down[198] > -10.0 + 0.05 and down[199] == pytest.approx(-10.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("dt", [0.0, -DT, math.nan])
+def test_no_time_passed_holds_the_previous_voltage(dt):
+    loop = Loop(RAMPED)
+    loop.tick((10.0, 10.0))
+    held = loop.tick((-10.0, 3.0), dt=dt)
+    assert held == pytest.approx([0.1, 0.1])
+
+
+def test_zero_makes_the_next_command_ramp_from_0():
+    loop = Loop(RAMPED)
+    for _ in range(50):
+        loop.tick((10.0, 10.0))
+    assert loop.layer.zero().tolist() == [0.0, 0.0]
+    assert loop.tick((10.0, 10.0)) == pytest.approx([0.1, 0.1])
+
+
+def test_the_ramp_follows_what_was_sent_even_if_the_buffer_is_written_into():
+    loop = Loop(RAMPED)
+    buffer = loop.layer.apply(0.0, np.array([10.0, 10.0]), np.zeros(8), NO_SWITCH, 0.0, DT)
+    buffer[:] = 1e6  # a careless caller
+    assert loop.tick((10.0, 10.0)) == pytest.approx([0.2, 0.2])
+
+
+def test_rate_limiting_is_recorded_once_per_ramp():
+    loop = Loop(RAMPED)
+    for _ in range(150):
+        loop.tick((10.0, 0.0))
+    [event] = loop.events()
+    assert event.event == "slew_rate_limited" and "u1" in event.detail
+    loop.tick((5.0, 0.0))  # a new ramp
+    assert [e.event for e in loop.events()] == ["slew_rate_limited"]
+
+
+def test_no_rate_limit_when_it_is_off():
+    assert Loop(RIG).tick((10.0, -5.0)) == [10.0, -5.0]
+
+
+# --- (6) Limit switches ---------------------------------------------------------------------------
+
+# axis, end, the switch's position, hysteresis, the sign of "further out", its LIMIT_SWITCHES slot
+SWITCH_CASES = [
+    (TROLLEY, "trolley_min", -0.5, 0.005, -1.0, 0),
+    (TROLLEY, "trolley_max", 0.5, 0.005, 1.0, 1),
+    (SLEW, "slew_min", -2.265, 0.02, -1.0, 2),
+    (SLEW, "slew_max", 2.265, 0.02, 1.0, 3),
+]
+SWITCH_IDS = [case[1] for case in SWITCH_CASES]
+
+
+def pressed(slot: int) -> tuple[bool, bool, bool, bool]:
+    switches = [False] * 4
+    switches[slot] = True
+    return tuple(switches)
+
+
+@pytest.mark.parametrize("axis, name, position, hysteresis, out, slot", SWITCH_CASES, ids=SWITCH_IDS)
+def test_an_emulated_switch_latches_at_its_position_and_releases_past_the_hysteresis(
+        axis, name, position, hysteresis, out, slot):
+    loop = Loop(SWITCHES_ONLY)
+
+    def outward_at(inside: float) -> float:
+        """The voltage sent for 3 V outward with the axis this far inside the switch."""
+        return loop.at(axis, position - out * inside, 3.0 * out)
+
+    assert outward_at(0.5 * hysteresis) == 3.0 * out  # not reached yet
+    assert outward_at(0.0) == 0.0  # reached: pressed
+    assert outward_at(-0.1) == 0.0  # past it
+    assert outward_at(0.5 * hysteresis) == 0.0  # back inside, but not by the hysteresis: still pressed
+    assert outward_at(0.99 * hysteresis) == 0.0
+    assert outward_at(1.01 * hysteresis) == 3.0 * out  # released
+    assert outward_at(0.5 * hysteresis) == 3.0 * out  # and not pressed again until reached
+    assert outward_at(0.0) == 0.0
+
+
+@pytest.mark.parametrize("axis, name, position, hysteresis, out, slot", SWITCH_CASES, ids=SWITCH_IDS)
+def test_backing_out_of_a_pressed_switch_is_allowed(axis, name, position, hysteresis, out, slot):
+    loop = Loop(SWITCHES_ONLY)
+    assert loop.at(axis, position + out * 0.01, -2.0 * out) == -2.0 * out  # emulated, past it
+    assert loop.at(axis, 0.0, -2.0 * out, switches=pressed(slot)) == -2.0 * out  # real input
+
+
+@pytest.mark.parametrize("axis, name, position, hysteresis, out, slot", SWITCH_CASES, ids=SWITCH_IDS)
+def test_a_real_switch_input_blocks_anywhere_and_is_named(axis, name, position, hysteresis, out, slot):
+    loop = Loop(dataclasses.replace(SWITCHES_ONLY, trolley_switch_m=None, slew_switch_rad=None))
+    assert loop.at(axis, 0.0, 2.0 * out) == 2.0 * out
+    assert loop.at(axis, 0.0, 2.0 * out, switches=pressed(slot)) == 0.0
+    [event] = loop.events()
+    assert event.event == "limit_switch_block" and not event.fault
+    assert f"{name} pressed (real input)" in event.detail
+    # the other axis is not held back by this axis's switch
+    other = SLEW if axis == TROLLEY else TROLLEY
+    assert loop.at(other, 0.0, 2.0 * out, switches=pressed(slot)) == 2.0 * out
+
+
+def test_real_and_emulated_switches_are_ored():
+    loop = Loop(SWITCHES_ONLY)
+    assert loop.tick((2.0, 0.0), x1=0.2, switches=pressed(1)) == [0.0, 0.0]  # real only
+    assert "trolley_max pressed (real input) at x1 = 0.2 m" in loop.events()[0].detail
+    loop.tick((-1.0, 0.0), x1=0.2)  # stop blocking
+    assert loop.tick((2.0, 0.0), x1=0.5) == [0.0, 0.0]  # emulated only
+    assert "trolley_max pressed (emulated at 0.5 m)" in loop.events()[0].detail
+    loop.tick((-1.0, 0.0), x1=0.5)
+    assert loop.tick((2.0, 0.0), x1=0.5, switches=pressed(1)) == [0.0, 0.0]  # both
+    assert "(real input and emulated at 0.5 m)" in loop.events()[0].detail
+
+
+def test_no_emulated_switches_when_they_are_off():
+    loop = Loop(dataclasses.replace(SWITCHES_ONLY, trolley_switch_m=None, slew_switch_rad=None))
+    assert loop.tick((2.0, 2.0), x1=0.6, x5=2.5) == [2.0, 2.0]
+
+
+def test_a_switch_block_is_recorded_once_while_it_lasts():
+    loop = Loop(SWITCHES_ONLY)
+    for _ in range(10):
+        loop.tick((2.0, 0.0), switches=pressed(1))
+    assert len(loop.events("limit_switch_block")) == 1
+    loop.tick((0.0, 0.0), switches=pressed(1))  # nothing to block
+    loop.tick((2.0, 0.0), switches=pressed(1))
+    assert len(loop.events("limit_switch_block")) == 1
+    assert loop.layer.pop_events() == []  # popped means gone
+
+
+def test_reset_releases_the_emulated_latches():
+    loop = Loop(SWITCHES_ONLY)
+    assert loop.at(TROLLEY, 0.5, 2.0) == 0.0
+    assert loop.at(TROLLEY, 0.498, 2.0) == 0.0  # latched
+    loop.layer.reset()
+    assert loop.at(TROLLEY, 0.498, 2.0) == 2.0
+
+
+# --- (7) Soft limits ------------------------------------------------------------------------------
+
+# axis, soft limit, the sign of "further out"
+SOFT_CASES = [(TROLLEY, -0.45, -1.0), (TROLLEY, 0.45, 1.0), (SLEW, -2.2, -1.0), (SLEW, 2.2, 1.0)]
+
+
+@pytest.mark.parametrize("axis, limit, out", SOFT_CASES)
+def test_at_or_past_a_soft_limit_outward_commands_are_zeroed_and_inward_pass(axis, limit, out):
+    loop = Loop()
+    assert loop.at(axis, limit - out * 0.001, 2.0 * out) == 2.0 * out  # just inside
+    assert loop.at(axis, limit, 2.0 * out) == 0.0  # at it
+    assert loop.at(axis, limit + out * 0.01, 2.0 * out) == 0.0  # past it
+    assert loop.at(axis, limit + out * 0.01, -2.0 * out) == -2.0 * out  # back in
+    assert loop.at(axis, limit, -2.0 * out) == -2.0 * out
+    blocks = loop.events("soft_limit_block")
+    assert len(blocks) == 1 and f"soft limit {limit}" in blocks[0].detail
+
+
+def test_a_soft_limit_has_no_hysteresis():
+    loop = Loop()
+    assert loop.at(TROLLEY, 0.45, 2.0) == 0.0
+    assert loop.at(TROLLEY, 0.4499, 2.0) == 2.0
+
+
+# --- SafetyLimits ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("change", [
+    {"voltage_limit_v": (0.0, 10.0)}, {"voltage_limit_v": (10.0, math.nan)}, {"voltage_limit_v": (10.0,)},
+    {"voltage_limit_v": (10.0, math.inf)}, {"slew_rate_v_per_s": (100.0, -1.0)},
+    {"trolley_soft_m": (0.45, -0.45)}, {"slew_switch_rad": (2.0, 2.0)}, {"trolley_switch_m": (-math.inf, 0.5)},
+    {"switch_hysteresis_m": -0.001}, {"switch_hysteresis_rad": math.nan}, {"swing_trip_rad": 0.0},
+    {"stale_after_s": 0.0}, {"stale_after_s": math.nan},
+])
+def test_limits_the_layer_could_not_enforce_are_refused(change):
+    with pytest.raises(ValueError):
+        dataclasses.replace(RIG, **change)
+
+
+def test_limits_from_lists_become_tuples():
+    limits = dataclasses.replace(RIG, voltage_limit_v=[1.5, 2], trolley_soft_m=[-0.4, 0.4])
+    assert limits.voltage_limit_v == (1.5, 2.0) and limits.trolley_soft_m == (-0.4, 0.4)
+
+
+# --- Properties, for any inputs and any order of calls --------------------------------------------
+
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True)
+
+
+def mostly(low: float, high: float):
+    """Floats mostly in [low, high], where the interesting behaviour is, sometimes anything at all."""
+    return st.one_of(st.floats(low, high), ANY_FLOAT)
+
+
+def vectors(*ranges: tuple[float, float]):
+    """Tuples of floats, in most examples each in its range; in the rest, any entry may be anything.
+
+    (Were each entry anything in a third of the examples, almost every x_hat of eight would
+    hold one, and almost every sequence would fault on its first call.)
+    """
+    in_range = st.tuples(*(st.floats(low, high) for low, high in ranges))
+    anything = st.tuples(*(mostly(low, high) for low, high in ranges))
+    return st.sampled_from([in_range] * 3 + [anything]).flatmap(lambda strategy: strategy)
+
+
+def ordered_pair(low: float, high: float):
+    return st.tuples(st.floats(low, high), st.floats(low, high)).filter(lambda p: p[0] < p[1])
+
+
+def optional(strategy):
+    return st.one_of(st.none(), strategy)
+
+
+LIMITS = st.builds(
+    SafetyLimits,
+    voltage_limit_v=st.tuples(st.floats(1e-3, 1e3), st.floats(1e-3, 1e3)),
+    slew_rate_v_per_s=optional(st.tuples(st.floats(1e-3, 1e6), st.floats(1e-3, 1e6))),
+    trolley_soft_m=ordered_pair(-0.6, 0.6),
+    slew_soft_rad=ordered_pair(-2.4, 2.4),
+    trolley_switch_m=optional(ordered_pair(-0.6, 0.6)),
+    slew_switch_rad=optional(ordered_pair(-2.4, 2.4)),
+    switch_hysteresis_m=st.floats(0.0, 0.1),
+    switch_hysteresis_rad=st.floats(0.0, 0.5),
+    swing_trip_rad=optional(st.floats(0.05, 1.0)),
+    stale_after_s=st.floats(0.01, 1.0),
+)
+CALLS = st.lists(st.tuples(
+    st.sampled_from(["apply"] * 6 + ["zero", "reset"]),
+    vectors((-20.0, 20.0), (-20.0, 20.0)),  # u_requested
+    vectors((-0.7, 0.7), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0),
+            (-2.5, 2.5), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0)),  # x_hat
+    st.tuples(*[st.sampled_from([False, False, False, True])] * 4),  # limit switches, mostly released
+    mostly(0.0, 0.01),  # dt
+    st.floats(0.0, 0.1),  # how far t advances
+    st.booleans(),  # whether the sample time advances
+), max_size=60)  # each call: its kind, and what an apply is given
+
+
+def drive(limits: SafetyLimits, calls):
+    """Make the calls on a new layer; yield each call with its outcome.
+
+    The outcome of an apply is what it sent (a list) or the SafetyFault it raised; of a zero or
+    a reset, None (zero must send 0 V whatever state the layer is in).
+    """
+    layer = SafetyLayer(limits)
+    t = sample_time = 0.0
+    for call in calls:
+        kind, u, x_hat, switches, dt, t_step, sample_advances = call
+        if kind == "zero":
+            assert layer.zero().tolist() == [0.0, 0.0]
+            yield call, None
+        elif kind == "reset":
+            layer.reset()
+            yield call, None
+        else:
+            t += t_step
+            sample_time += DT if sample_advances else 0.0
+            try:
+                yield call, layer.apply(t, np.array(u), np.array(x_hat), switches, sample_time, dt).tolist()
+            except SafetyFault as fault:
+                yield call, fault
+
+
+@settings(max_examples=300, deadline=None)  # no deadline: a test's pass must not depend on timing
+@given(LIMITS, CALLS)
+def test_what_is_sent_never_exceeds_the_limit_and_faults_stay_until_reset(limits, calls):
+    faulted = False
+    for (kind, *_), outcome in drive(limits, calls):
+        if kind == "reset":
+            faulted = False
+        elif isinstance(outcome, SafetyFault):
+            assert outcome.event == "faulted" or not faulted  # a faulted layer only says so
+            faulted = True
+        elif kind == "apply":
+            assert not faulted
+            assert abs(outcome[0]) <= limits.voltage_limit_v[0] and abs(outcome[1]) <= limits.voltage_limit_v[1]
+
+
+@settings(max_examples=300, deadline=None)
+@given(LIMITS, CALLS)
+def test_a_pressed_switch_never_lets_an_outward_command_through(limits, calls):
+    for (kind, _, x_hat, switches, *_), sent in drive(limits, calls):
+        if kind != "apply" or isinstance(sent, SafetyFault):
+            continue
+        trolley_min, trolley_max, slew_min, slew_max = switches
+        for axis, position, real_min, real_max, emulated in (
+                (TROLLEY, x_hat[0], trolley_min, trolley_max, limits.trolley_switch_m),
+                (SLEW, x_hat[4], slew_min, slew_max, limits.slew_switch_rad)):
+            if real_max or (emulated is not None and position >= emulated[1]):
+                assert sent[axis] <= 0.0
+            if real_min or (emulated is not None and position <= emulated[0]):
+                assert sent[axis] >= 0.0
