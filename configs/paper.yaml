@@ -121,15 +121,16 @@ lqr:                           # [project] the comparison baseline, on the model
   Q_diag: [100, 1, 10, 0.1, 10, 1, 10, 0.1]
   R_diag: [1, 1]
 
-safety:                        # [project] between the controller and every driver (hil/safety.py)
-  voltage_limit_v: [10.0, 10.0]  # |u1|, |u2| limits, V
-  slew_rate_v_per_s: [500.0, 500.0]   # |du/dt| limits (0 to 10 V in 20 ms); null: off
-  trolley_soft_m: [-0.45, 0.45]  # beyond these, commands driving further out are zeroed
-  slew_soft_rad: [-2.2, 2.2]
-  emulated_switches:           # limit switches for rigs or drivers without switch inputs; null: off
-    trolley_m: [-0.5, 0.5]
-    slew_rad: [-2.265, 2.265]  # Section II: 4.53 rad between the two switches
-    hysteresis_m: 0.005        # a switch releases this far back inside
-    hysteresis_rad: 0.02
-  swing_trip_rad: 0.35         # |x3| or |x7| above this is a fault; null: off
-  stale_after_s: 0.05          # no fresh encoder sample for this long is a fault
+safety:                        # [project] hil/safety.py; pairs are [trolley, slew] or [min, max]
+  voltage_limit_v: [10.0, 10.0]          # |u1|, |u2| limits, V (the rig's amplifier range)
+  slew_rate_v_per_s: [500.0, 500.0]      # |du/dt| limits, V/s: 0 to 10 V in 20 ms; null = off. (At
+                                         # 100 V/s the paper law's sgn(s) chatter is rate-limited
+                                         # hundreds of times a run.)
+  trolley_soft_m: [-0.45, 0.45]          # x1: beyond these, commands driving further out are zeroed
+  slew_soft_rad: [-2.2, 2.2]             # x5: likewise, 0.065 rad inside the switches
+  trolley_switch_m: [-0.5, 0.5]          # emulated trolley switches, at limit_switches.trolley_m; null = off
+  slew_switch_rad: [-2.265, 2.265]       # emulated slew switches, at limit_switches.slew_rad; null = off
+  switch_hysteresis_m: 0.005             # an emulated switch releases 5 mm back inside
+  switch_hysteresis_rad: 0.02            # ... or 0.02 rad
+  swing_trip_rad: 0.35                   # |x3| or |x7| above this is a fault; null = off
+  stale_after_s: 0.05                    # a sample time stuck this long is a fault

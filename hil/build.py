@@ -64,20 +64,7 @@ def sensing(config: Config) -> Sensing:
 
 
 def safety(config: Config) -> SafetyLayer:
-    section = config.safety
-    switches = section.emulated_switches
-    return SafetyLayer(SafetyLimits(
-        voltage_limit_v=tuple(section.voltage_limit_v),
-        slew_rate_v_per_s=tuple(section.slew_rate_v_per_s) if section.slew_rate_v_per_s else None,
-        trolley_soft_m=tuple(section.trolley_soft_m),
-        slew_soft_rad=tuple(section.slew_soft_rad),
-        trolley_switch_m=tuple(switches.trolley_m) if switches else None,
-        slew_switch_rad=tuple(switches.slew_rad) if switches else None,
-        switch_hysteresis_m=switches.hysteresis_m if switches else 0.0,
-        switch_hysteresis_rad=switches.hysteresis_rad if switches else 0.0,
-        swing_trip_rad=section.swing_trip_rad,
-        stale_after_s=section.stale_after_s,
-    ))
+    return SafetyLayer(SafetyLimits(**config.safety.model_dump()))
 
 
 def reference(config: Config):

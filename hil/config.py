@@ -189,31 +189,34 @@ class LqrSection(_Strict):
     R_diag: Annotated[list[Positive], Len(2, 2)]
 
 
-class EmulatedSwitchesSection(_Strict):
-    trolley_m: Vector2
-    slew_rad: Vector2
-    hysteresis_m: NonNegative
-    hysteresis_rad: NonNegative
-
-
 class SafetySection(_Strict):
+    """The safety layer's limits (hil/safety.py); every voltage passes through them.
+
+    Index 0 of a pair is the trolley (u1, x1), index 1 the slew (u2, x5); position pairs are
+    (min, max). null switches off the slew-rate limit, the emulated switches or the swing trip.
+    """
+
     voltage_limit_v: Annotated[list[Positive], Len(2, 2)]
     slew_rate_v_per_s: Annotated[list[Positive], Len(2, 2)] | None
     trolley_soft_m: Vector2
     slew_soft_rad: Vector2
-    emulated_switches: EmulatedSwitchesSection | None
+    trolley_switch_m: Vector2 | None
+    slew_switch_rad: Vector2 | None
+    switch_hysteresis_m: NonNegative
+    switch_hysteresis_rad: NonNegative
     swing_trip_rad: Positive | None
     stale_after_s: Positive
 
     @model_validator(mode="after")
-    def _ranges_ordered(self):
-        pairs = [("trolley_soft_m", self.trolley_soft_m), ("slew_soft_rad", self.slew_soft_rad)]
-        if self.emulated_switches is not None:
-            pairs += [("emulated_switches.trolley_m", self.emulated_switches.trolley_m),
-                      ("emulated_switches.slew_rad", self.emulated_switches.slew_rad)]
-        for name, (lo, hi) in pairs:
-            if not lo < hi:
-                raise ValueError(f"{name}: the first value must be below the second")
+    def _ordered_and_soft_inside_switches(self):
+        for name in ("trolley_soft_m", "slew_soft_rad", "trolley_switch_m", "slew_switch_rad"):
+            pair = getattr(self, name)
+            if pair is not None and not pair[0] < pair[1]:
+                raise ValueError(f"{name}: the first value (min) must be below the second (max)")
+        for soft, switch in (("trolley_soft_m", "trolley_switch_m"), ("slew_soft_rad", "slew_switch_rad")):
+            (soft_lo, soft_hi), switches = getattr(self, soft), getattr(self, switch)
+            if switches is not None and not (switches[0] < soft_lo and soft_hi < switches[1]):
+                raise ValueError(f"{soft} must lie strictly inside {switch}, so the soft limit acts first")
         return self
 
 

@@ -158,9 +158,9 @@ class ControlLoop:
 
     def _fault(self, error: Exception) -> str:
         """Name the cause and log it as a fault event; the caller stops."""
-        event = _fault_event(error)
         cause = f"{type(error).__name__}: {error}"
-        self._log_safety([SafetyEvent(self.t, event, cause, True)])
+        if not isinstance(error, SafetyFault):  # the safety layer records its own trips
+            self._log_safety([SafetyEvent(self.t, _fault_event(error), cause, True)])
         log.error("fault at t = %.3f s: %s", self.t, cause)
         return cause
 
@@ -221,9 +221,7 @@ class ControlLoop:
 
 
 def _fault_event(error: Exception) -> str:
-    """The /crane/safety event name for what stopped the run."""
-    if isinstance(error, SafetyFault):
-        return error.event
+    """The /crane/safety event name for a failure outside the safety layer."""
     for kind, event in ((LoopGap, "loop_gap"), (ControllerFault, "controller_fault"),
                         (DriverError, "driver_fault")):
         if isinstance(error, kind):

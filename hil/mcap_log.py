@@ -321,6 +321,13 @@ class _Metadata(NamedTuple):
     name: str
     data: dict[str, str]
 
+    @classmethod
+    def checked(cls, name: str, data: dict[str, str]) -> _Metadata:
+        """A copy of ``data``, refused here if mcap could not write it in the writer thread."""
+        if not all(isinstance(item, str) for pair in data.items() for item in pair):
+            raise TypeError(f"metadata {name!r}: keys and values must be strings: {data!r}")
+        return cls(name, dict(data))
+
 
 class McapLog:
     """Writes one run to an MCAP file without making the caller wait for the disk.
@@ -342,9 +349,9 @@ class McapLog:
 
     A caller with no deadline, such as a lockstep simulation or a script
     converting data, should pass ``wait_when_full=True``: ``write`` then waits
-    for room instead. Such a caller makes messages faster than the writer
-    thread writes them (about 2 us against 8 us each), so a long run would
-    otherwise fill the queue and drop.
+    for room instead. Such a caller makes messages several times faster than
+    the writer thread writes them, so a long run would otherwise fill the
+    queue and drop.
 
     If the writer thread fails (a full disk, say), the failure is kept
     (``error``), every later ``write`` is a cheap drop, and ``close`` raises it
@@ -372,9 +379,12 @@ class McapLog:
 
         ``path`` may also be a binary file object that is already open; the
         log writes to it from the writer thread and flushes it, but leaves
-        closing it to the caller. It must support ``tell()`` (a pipe does not:
-        mcap records the offset of every chunk).
+        closing it to the caller. It needs ``write``, ``flush`` and ``tell``
+        (which a pipe lacks: mcap records the offset of every chunk).
         """
+        # Checked before the writer thread starts: a constructor that raised
+        # would leave nobody to stop it.
+        records = [_Metadata.checked(name, data) for name, data in (metadata or {}).items()]
         self._owns_file = isinstance(path, (str, PathLike))
         self._file = open(path, "wb") if self._owns_file else path
         self._destination = path
@@ -383,17 +393,16 @@ class McapLog:
         self._dropped: Counter[str] = Counter()  # by topic; changed only by write()
         self._error: Exception | None = None  # set when the file could not be written
         self._closed = False
-        # Until close() has joined the writer thread, only that thread touches
-        # the mcap writer and these two.
+        # Only the writer thread uses these three, until close() has joined it.
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CHUNK_COMPRESSION)
         # Channels are registered on a topic's first message, so the file lists
         # only the topics this run actually produced.
         self._channel_ids: dict[str, int] = {}
-        self._written = 0
+        self._written = 0  # messages handed to the mcap writer
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
         self._thread.start()
-        for name, data in (metadata or {}).items():
-            self.add_metadata(name, data)
+        for record in records:
+            self._queue.put(record)
 
     def __enter__(self) -> McapLog:
         return self
@@ -429,9 +438,7 @@ class McapLog:
         record: call it before or after the run, not from the control loop.
         """
         self._check_open()
-        if not all(isinstance(item, str) for pair in data.items() for item in pair):
-            raise TypeError(f"metadata {name!r}: keys and values must be strings: {data!r}")
-        self._queue.put(_Metadata(name, dict(data)))
+        self._queue.put(_Metadata.checked(name, data))
 
     @property
     def dropped(self) -> int:

@@ -71,7 +71,9 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
     driver = build.driver(config, realtime=realtime)
     period = config.control_period_s
     pacer = PACERS[pacing](period)
-    log = McapLog(log_path, metadata=run_metadata(config, kind, realtime)) if log_path else None
+    # Lockstep has no deadline to protect: there a full log queue waits instead of dropping.
+    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), wait_when_full=not realtime)
+           if log_path else None)
     loop = ControlLoop(driver, build.sensing(config), build.reference(config),
                        build.controller(config, kind), build.safety(config), pacer,
                        gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),

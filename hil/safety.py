@@ -12,9 +12,10 @@ either returns the voltages to send or raises `SafetyFault`. The checks run in t
    driving further out is zeroed and one backing out passes;
 7. the same at the soft position limits.
 
-Steps 4-7 only ever move a voltage toward the previous applied one or toward 0, both within
-the limits, so whatever comes in, what goes out is within the limits. After a fault the layer
-stays faulted until `reset()`: a run restarts only on purpose.
+Step 4 brings each voltage within its limit; steps 5-7 only move it toward the previous
+applied voltage (within the limits too) or to 0. So whatever comes in, what goes out is within
+the limits. After a fault the layer stays faulted until `reset()`: a run restarts only on
+purpose.
 
 Signs: u1 > 0 drives the trolley toward larger x1, u2 > 0 slews toward larger x5, so at an
 axis's max end "further out" is a positive voltage and at its min end a negative one.
@@ -162,11 +163,10 @@ class SafetyLayer:
         return events
 
     def _check_finite(self, t: float, u1: float, u2: float, x: list[float]) -> None:
-        isfinite = math.isfinite
-        if not (isfinite(u1) and isfinite(u2)):
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             raise self._trip(t, "controller_fault", "controller output is not finite: "
                              + _name_non_finite((u1, u2), "u"))
-        if not all(map(isfinite, x)):
+        if not all(map(math.isfinite, x)):
             raise self._trip(t, "sensor_fault", "state estimate is not finite: " + _name_non_finite(x, "x"))
 
     def _check_fresh(self, t: float, sample_time: float) -> None:
@@ -192,7 +192,7 @@ class SafetyLayer:
     def _trip(self, t: float, event: str, detail: str) -> SafetyFault:
         """Record a fault and latch the layer into the faulted state; the caller raises what this returns."""
         self._events.append(SafetyEvent(t, event, detail, True))
-        pass
+        self._fault = f"{event}: {detail}"
         return SafetyFault(event, detail)
 
     def _record(self, t: float, event: str, detail: str) -> None:
@@ -270,7 +270,7 @@ class _Axis:
         else:
             emulated_min = self._emulated[0].update(position)
             emulated_max = self._emulated[1].update(position)
-        end = None  # which end's switch blocks u: 0 min, 1 max
+        end, real, emulated = None, False, False  # the end whose switch blocks u (0 min, 1 max), pressed how
         if u > 0.0 and (real_max or emulated_max):
             end, real, emulated = 1, real_max, emulated_max
         elif u < 0.0 and (real_min or emulated_min):

@@ -32,6 +32,11 @@ def times(n: int) -> np.ndarray:
     return np.arange(n) * PERIOD
 
 
+def truth_x(t: np.ndarray) -> np.ndarray:
+    """The x column of truth() messages read back at times t: (n, 8), every element its t."""
+    return np.repeat(t[:, None], 8, axis=1)
+
+
 class _FileStandIn:
     """A real file on disk behind the three methods mcap's writer uses."""
 
@@ -105,7 +110,7 @@ def test_messages_written_by_the_caller_all_arrive_in_order_with_their_times(tmp
     assert run.complete
     assert run.metadata["log_stats"] == {"messages": str(len(written)), "dropped": "0"}
     # Each message kept the buffer's value of its own tick, not a later one.
-    np.testing.assert_array_equal(run.series("/plant/truth")["x"], np.repeat(times(ticks)[:, None], 8, 1))
+    np.testing.assert_array_equal(run.series("/plant/truth")["x"], truth_x(times(ticks)))
     np.testing.assert_array_equal(run.series("/crane/command")["t"], times(ticks))
 
 
@@ -169,8 +174,8 @@ def test_after_kill_9_every_completed_chunk_is_readable(tmp_path):
     path = tmp_path / "killed.mcap"
     # Messages one 64 KiB chunk holds (31 bytes of record header each); announcing after 12
     # chunks' worth leaves even a writer that is several chunks behind above half of them.
-    per_chunk = CHUNK_SIZE // (len(orjson.dumps(truth(1.234), option=orjson.OPT_SERIALIZE_NUMPY)) + 31)
-    announce_after = 12 * per_chunk
+    record_bytes = len(orjson.dumps(truth(1.234), option=orjson.OPT_SERIALIZE_NUMPY)) + 31
+    announce_after = 12 * (CHUNK_SIZE // record_bytes)
     process = subprocess.Popen(
         [sys.executable, "-c", _WRITER_PROCESS, str(path), str(announce_after)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -189,7 +194,7 @@ def test_after_kill_9_every_completed_chunk_is_readable(tmp_path):
     t = run.series("/plant/truth")["t"]
     assert len(t) >= announce_after // 2
     assert np.all(np.diff(t) > 0)
-    np.testing.assert_array_equal(run.series("/plant/truth")["x"], np.repeat(t[:, None], 8, 1))
+    np.testing.assert_array_equal(run.series("/plant/truth")["x"], truth_x(t))
 
 
 def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
@@ -224,15 +229,17 @@ def test_a_failing_disk_is_raised_by_close_and_later_writes_are_dropped(tmp_path
     path = tmp_path / "run.mcap"
     disk = FullDisk(path, capacity=2 * CHUNK_SIZE)
     log = McapLog(disk)
-    k = 0
-    while log.error is None:  # until the writer thread has hit the full disk
+    try:
+        k = 0
+        while log.error is None:  # until the writer thread has hit the full disk
+            log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
+            k += 1
+        dropped = log.dropped
         log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
-        k += 1
-    dropped = log.dropped
-    log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
-    assert log.dropped == dropped + 1
-    with pytest.raises(LogError, match="No space left on device") as raised:
-        log.close()
+        assert log.dropped == dropped + 1
+    finally:  # closed whatever happened: an open log's writer thread would keep pytest running
+        with pytest.raises(LogError, match="No space left on device") as raised:
+            log.close()
     assert isinstance(raised.value.__cause__, OSError)
     assert raised.value.__cause__.errno == errno.ENOSPC
     assert log.close() == dropped + 1  # once raised, closing again only reports
@@ -255,6 +262,14 @@ def test_an_unknown_topic_is_refused_in_the_caller_and_the_log_goes_on(tmp_path)
     assert read_run(path).series("/plant/truth")["t"].tolist() == [0.0]
 
 
+def test_metadata_that_is_not_strings_is_refused_before_anything_starts(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(TypeError, match="config"):
+        McapLog(path, metadata={"config": {"duration_s": 25.0}})
+    assert not path.exists()
+    assert "mcap-writer" not in {thread.name for thread in threading.enumerate()}
+
+
 def test_timing_every_tick_and_sparse_safety_events_round_trip(tmp_path):
     path = tmp_path / "run.mcap"
     ticks = 5
@@ -269,7 +284,8 @@ def test_timing_every_tick_and_sparse_safety_events_round_trip(tmp_path):
                 "update_s": 4.0e-5, "write_s": 9e-6, "total_s": 6.5e-5, "missed_ticks": k % 2,
             })
         for t, event, detail, fault in events:
-            log.write("/crane/safety", t, {"t": t, "event": event, "detail": detail, "fault": fault})
+            message = {"t": t, "event": event, "detail": detail, "fault": fault}
+            log.write("/crane/safety", t, message)
     run = read_run(path)
 
     timing = run.series("/crane/timing")

@@ -221,6 +221,7 @@ def test_close_is_idempotent_and_the_file_is_complete(tmp_path):
     with open(path, "rb") as stream:
         summary = make_reader(stream).get_summary()
     assert summary.statistics.message_count == 1
+    assert read_run(path).complete
 
 
 def test_log_is_finished_when_the_run_raises(tmp_path):

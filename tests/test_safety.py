@@ -34,11 +34,13 @@ RIG = SafetyLimits(
 )
 # With the soft limits out of the way, for the tests of the switches.
 SWITCHES_ONLY = dataclasses.replace(RIG, trolley_soft_m=(-1.0, 1.0), slew_soft_rad=(-3.0, 3.0))
-POSITION_INDEX = {TROLLEY: 0, SLEW: 4}  # x1, x5 in x_hat
 
 
 class Loop:
-    """Calls `apply` as the control loop does: t and the sample time advance by dt each tick."""
+    """Calls `apply` as the control loop does: t and the sample time advance by DT each tick.
+
+    (The dt handed over is the loop's measured period, DT unless a test says otherwise.)
+    """
 
     def __init__(self, limits: SafetyLimits = RIG):
         self.layer = SafetyLayer(limits)
@@ -61,6 +63,7 @@ class Loop:
         return self.tick(command, switches=switches, **where)[axis]
 
     def events(self, name: str | None = None) -> list[SafetyEvent]:
+        """The events since the last look (all, or those of one name)."""
         return [e for e in self.layer.pop_events() if name is None or e.event == name]
 
 
@@ -159,6 +162,7 @@ def test_a_swing_beyond_the_trip_angle_is_a_fault_naming_the_angle(name, label, 
     with pytest.raises(SafetyFault, match="swing_trip") as raised:
         loop.tick((1.0, 1.0), x_hat=x_with(**{name: angle}))
     assert f"{name} ({label} swing) = {angle}" in raised.value.detail
+    assert [(e.event, e.fault) for e in loop.events()] == [("swing_trip", True)]
 
 
 def test_no_swing_trip_when_it_is_off():
@@ -231,8 +235,8 @@ def test_a_step_to_10_v_at_100_v_per_s_takes_a_tenth_of_a_second():
 
 def test_the_ramp_down_from_10_to_minus_10_v_takes_two_tenths_of_a_second():
     loop = Loop(RAMPED)
-    while loop.tick((10.0, 0.0))[0] < 10.0:
-        pass
+    for _ in range(150):
+        loop.tick((10.0, 0.0))
     down = [loop.tick((-10.0, 0.0))[0] for _ in range(200)]
     assert down[0] == pytest.approx(9.9)
     assert down[198] > -10.0 + 0.05 and down[199] == pytest.approx(-10.0, abs=1e-9)
@@ -259,6 +263,14 @@ def test_the_ramp_follows_what_was_sent_even_if_the_buffer_is_written_into():
     buffer = loop.layer.apply(0.0, np.array([10.0, 10.0]), np.zeros(8), NO_SWITCH, 0.0, DT)
     buffer[:] = 1e6  # a careless caller
     assert loop.tick((10.0, 10.0)) == pytest.approx([0.2, 0.2])
+
+
+def test_the_ramp_starts_from_what_was_sent_after_a_switch_zeroed_it():
+    loop = Loop(dataclasses.replace(RAMPED, trolley_soft_m=(-1.0, 1.0)))
+    for _ in range(50):
+        loop.tick((10.0, 0.0), x1=0.2)
+    assert loop.tick((10.0, 0.0), x1=0.5) == [0.0, 0.0]  # the emulated trolley_max presses
+    assert loop.tick((10.0, 0.0), x1=0.4) == pytest.approx([0.1, 0.0])  # released: from 0, not from 5
 
 
 def test_rate_limiting_is_recorded_once_per_ramp():
@@ -520,3 +532,10 @@ def test_a_pressed_switch_never_lets_an_outward_command_through(limits, calls):
                 assert sent[axis] <= 0.0
             if real_min or (emulated is not None and position <= emulated[0]):
                 assert sent[axis] >= 0.0
+
+
+def test_build_uses_the_configs_limits(config_with):
+    from hil import build
+
+    layer = build.safety(config_with({"safety.voltage_limit_v": [1.5, 0.25], "safety.slew_rate_v_per_s": None}))
+    assert layer.apply(0.0, np.array([3.0, -3.0]), np.zeros(8), (False,) * 4, 0.0, 1e-3).tolist() == [1.5, -0.25]
