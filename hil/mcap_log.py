@@ -348,10 +348,10 @@ class McapLog:
     counts in the file as the metadata record ``log_stats``.
 
     A caller with no deadline, such as a lockstep simulation or a script
-    converting data, should pass ``wait_when_full=True``: ``write`` then waits
-    for room instead. Such a caller makes messages several times faster than
-    the writer thread writes them, so a long run would otherwise fill the
-    queue and drop.
+    converting data, should pass ``threaded=False``: ``write`` then appends
+    to the file itself and loses nothing. Such a caller makes messages
+    several times faster than a writer thread writes them, and handing each
+    one across threads costs more than writing it.
 
     If the writer thread fails (a full disk, say), the failure is kept
     (``error``), every later ``write`` is a cheap drop, and ``close`` raises it
@@ -373,7 +373,7 @@ class McapLog:
         metadata: dict[str, dict[str, str]] | None = None,
         *,
         queue_size: int = QUEUE_SIZE,
-        wait_when_full: bool = False,
+        threaded: bool = True,
     ) -> None:
         """Start a log at ``path``, with ``metadata`` records written first.
 
@@ -389,7 +389,6 @@ class McapLog:
         self._file = open(path, "wb") if self._owns_file else path
         self._destination = path
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
-        self._wait_when_full = wait_when_full
         self._dropped: Counter[str] = Counter()  # by topic; changed only by write()
         self._error: Exception | None = None  # set when the file could not be written
         self._closed = False
@@ -399,10 +398,16 @@ class McapLog:
         # only the topics this run actually produced.
         self._channel_ids: dict[str, int] = {}
         self._written = 0  # messages handed to the mcap writer
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
-        self._thread.start()
-        for record in records:
-            self._queue.put(record)
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
+            self._thread.start()
+            for record in records:
+                self._queue.put(record)
+        else:
+            self._thread = None
+            self._start_file()
+            for record in records:
+                self._append(record)
 
     def __enter__(self) -> McapLog:
         return self
@@ -413,7 +418,7 @@ class McapLog:
     def write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         """Queue ``message`` (which already holds ``"t": t``) for ``topic``.
 
-        Never waits unless the log was made with ``wait_when_full=True``.
+        Never waits on the disk unless the log was made with ``threaded=False``.
 
         ``t`` is seconds from the start of the run; it becomes the message's
         log_time and publish_time in nanoseconds. An unknown topic or a closed
@@ -426,8 +431,11 @@ class McapLog:
             self._dropped[topic] += 1
             return
         data = orjson.dumps(message, option=_ORJSON_OPTIONS)
+        if self._thread is None:
+            self._append((topic, t, data))
+            return
         try:
-            self._queue.put((topic, t, data), block=self._wait_when_full)
+            self._queue.put_nowait((topic, t, data))
         except queue.Full:
             self._dropped[topic] += 1
 
@@ -438,7 +446,11 @@ class McapLog:
         record: call it before or after the run, not from the control loop.
         """
         self._check_open()
-        self._queue.put(_Metadata.checked(name, data))
+        record = _Metadata.checked(name, data)
+        if self._thread is None:
+            self._append(record)
+        else:
+            self._queue.put(record)
 
     @property
     def dropped(self) -> int:
@@ -464,10 +476,11 @@ class McapLog:
         if self._closed:
             return self.dropped
         self._closed = True
-        # Waits only while the queue is full, and the writer thread keeps
-        # taking items off it even after a failure.
-        self._queue.put(_STOP)
-        self._thread.join()
+        if self._thread is not None:
+            # Waits only while the queue is full, and the writer thread keeps
+            # taking items off it even after a failure.
+            self._queue.put(_STOP)
+            self._thread.join()
         # The writer thread has ended: from here on this thread owns the writer.
         try:
             if self._error is None:
@@ -494,21 +507,28 @@ class McapLog:
     def _run(self) -> None:
         """The writer thread: the file's header, then every queued record until ``_STOP``."""
         try:
-            self._writer.start(profile="", library="crane-hil")
-            self._file.flush()
+            self._start_file()
             while (item := self._queue.get()) is not _STOP:
-                if isinstance(item, _Metadata):
-                    self._writer.add_metadata(item.name, item.data)
-                else:
-                    self._add_message(*item)
-                # Hands a chunk to the OS as soon as mcap emits one (see
-                # CHUNK_SIZE); with nothing new in the buffer it costs little.
-                self._file.flush()
+                self._append(item)
         except Exception as error:  # kept for close() to raise: it must not pass unseen
             self._error = error
             # Keep emptying the queue: add_metadata() and close() wait for room.
             while self._queue.get() is not _STOP:
                 pass
+
+    def _start_file(self) -> None:
+        self._writer.start(profile="", library="crane-hil")
+        self._file.flush()
+
+    def _append(self, item) -> None:
+        """One metadata record or message into the file (on the writer thread, if there is one)."""
+        if isinstance(item, _Metadata):
+            self._writer.add_metadata(item.name, item.data)
+        else:
+            self._add_message(*item)
+        # Hands a chunk to the OS as soon as mcap emits one (see CHUNK_SIZE);
+        # with nothing new in the buffer it costs little.
+        self._file.flush()
 
     def _add_message(self, topic: str, t: float, data: bytes) -> None:
         channel_id = self._channel_ids.get(topic)

@@ -71,8 +71,8 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
     driver = build.driver(config, realtime=realtime)
     period = config.control_period_s
     pacer = PACERS[pacing](period)
-    # Lockstep has no deadline to protect: there a full log queue waits instead of dropping.
-    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), wait_when_full=not realtime)
+    # Lockstep has no deadline to protect: it writes the log itself and loses nothing.
+    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), threaded=realtime)
            if log_path else None)
     loop = ControlLoop(driver, build.sensing(config), build.reference(config),
                        build.controller(config, kind), build.safety(config), pacer,

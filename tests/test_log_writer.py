@@ -140,12 +140,14 @@ def test_a_full_queue_drops_and_counts_without_blocking_the_caller(tmp_path):
     }
 
 
-def test_waiting_when_full_loses_nothing_however_fast_the_caller_writes(tmp_path):
+def test_an_unthreaded_log_loses_nothing_however_fast_the_caller_writes(tmp_path):
     path = tmp_path / "run.mcap"
-    n = 2000  # far more than the queue holds, written faster than the writer thread writes
-    with McapLog(path, queue_size=4, wait_when_full=True) as log:
+    n = 2000  # far more than the queue holds, written faster than a writer thread writes
+    threads = {thread.name for thread in threading.enumerate()}
+    with McapLog(path, queue_size=4, threaded=False) as log:
         for t in times(n):
             log.write("/plant/truth", t, truth(t))
+        assert {thread.name for thread in threading.enumerate()} == threads  # no writer thread
     assert log.dropped == 0
     np.testing.assert_array_equal(read_run(path).series("/plant/truth")["t"], times(n))
 
