@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
+    except KeyboardInterrupt:  # outside a run (whose own handler zeroes the motors first)
+        print("crane-hil: interrupted", file=sys.stderr)
+        return 130
     except ConfigError as error:
         print(f"crane-hil: config error: {error}", file=sys.stderr)
         return 2

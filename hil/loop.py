@@ -11,6 +11,7 @@ the controller stops. A stopped loop does not resume; a new run starts from rese
 """
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from dataclasses import dataclass, field
@@ -178,9 +179,13 @@ class ControlLoop:
             steps += [("write 0 V", lambda: self.driver.write(zero)), ("deactivate", self.driver.deactivate)]
         steps.append(("close", self.driver.close))
         failures = []
+        cancelled = None
         for name, step in steps:
             try:
                 await step()
+            except asyncio.CancelledError as error:  # a second SIGINT: skip the slow step only
+                cancelled = error
+                failures.append(SafetyEvent(self.t, "stop_requested", f"{name} abandoned", False))
             except Exception as error:
                 failures.append(SafetyEvent(self.t, "driver_fault", f"{name} failed: {error!r}", True))
                 log.error("stopping: %s failed: %r", name, error)
@@ -189,6 +194,8 @@ class ControlLoop:
             self._log_safety([SafetyEvent(self.t, "stop_requested", self._stop_reason, False)])
         if self.log is not None:
             self.log.write("/crane/command", self.t, {"t": self.t, "u_requested": zero, "u_applied": zero})
+        if cancelled is not None:
+            raise cancelled
 
     def _log_safety(self, events) -> None:
         if self.log is None:
