@@ -2,15 +2,17 @@
 
     python benchmarks/bench_loop.py [SECONDS]   (default 20)
 
-Runs, one after another in this process: the loop paced by timerfd with the log off and on,
-the same loop paced by absolute-deadline asyncio.sleep (the naive way), and, where Debian's
-rt-tests is installed, `cyclictest` at the same period as this machine's floor. For each it
+Runs in this process: the loop paced by timerfd with the log off and on, the same loop paced by
+absolute-deadline asyncio.sleep (the naive way), and, where Debian's rt-tests is installed,
+`cyclictest` at the same period as this machine's floor. The three loops take turns in 2 s
+segments, so the host's pauses (which come and go over minutes) fall on all of them alike. For each it
 prints lateness (how late each tick started after its deadline) median and p99, and missed
 deadlines (for cyclictest: wake-ups later than a whole period). The gap fault is off here:
 this VM's host pauses it for 30-190 ms at times, and the point is to count, not to stop.
 """
 from __future__ import annotations
 
+import logging
 import shutil
 import subprocess
 import sys
@@ -23,13 +25,32 @@ from hil import runtime  # noqa: E402
 from hil.config import load_config  # noqa: E402
 
 
-def loop_lateness(config, pacing: str, seconds: float, log_path) -> dict:
+SEGMENT_S = 2.0
+
+
+def loop_lateness(config, pacing: str, seconds: float, log_dir: Path | None) -> list:
+    """Run `seconds` of real-time loop in SEGMENT_S pieces; yields one segment at a time."""
     config = config.model_copy(update={"runtime": config.runtime.model_copy(
         update={"pacing": pacing, "gap_limit_s": 3600.0})})
-    outcome = runtime.run(config, log_path=log_path, duration_s=seconds, realtime=True)
-    timing = outcome.result.timing.summary()
-    return {"median": timing["lateness"]["median"], "p99": timing["lateness"]["p99"],
-            "missed": timing["missed"], "ticks": timing["ticks"], "dropped": outcome.dropped_messages}
+    for k in range(max(1, round(seconds / SEGMENT_S))):
+        log_path = log_dir / f"{pacing}-{k}.mcap" if log_dir else None
+        outcome = runtime.run(config, log_path=log_path, duration_s=SEGMENT_S, realtime=True)
+        yield outcome.result.timing, outcome.dropped_messages
+
+
+def merged(segments) -> dict:
+    """Lateness median and p99 over every tick of every segment, and the totals."""
+    from hil.timing import Histogram
+
+    lateness, missed, ticks, dropped = Histogram(), 0, 0, 0
+    for timing, segment_dropped in segments:
+        h = timing.phases["lateness"]
+        lateness.merge(h)
+        missed += timing.missed
+        ticks += timing.ticks
+        dropped += segment_dropped
+    return {"median": lateness.quantile(0.5), "p99": lateness.quantile(0.99), "missed": missed,
+            "ticks": ticks, "dropped": dropped}
 
 
 def cyclictest_lateness(period_s: float, seconds: float) -> dict | None:
@@ -65,11 +86,16 @@ def main() -> None:
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
     config = load_config("configs/paper.yaml")
     period = config.control_period_s
-    results = {}
+    logging.getLogger("crane_hil").setLevel(logging.ERROR)  # no overrun warnings in the table
+    segments = {"timerfd loop, log off": [], "timerfd loop, log on": [], "naive sleep loop, log off": []}
     with tempfile.TemporaryDirectory() as scratch:
-        results["timerfd loop, log off"] = loop_lateness(config, "timer", seconds, None)
-        results["timerfd loop, log on"] = loop_lateness(config, "timer", seconds, Path(scratch) / "on.mcap")
-        results["naive sleep loop, log off"] = loop_lateness(config, "sleep", seconds, None)
+        runs = zip(loop_lateness(config, "timer", seconds, None),
+                   loop_lateness(config, "timer", seconds, Path(scratch)),
+                   loop_lateness(config, "sleep", seconds, None))
+        for off, on, naive in runs:  # the generators run their segments in turn
+            for label, segment in zip(segments, (off, on, naive)):
+                segments[label].append(segment)
+    results = {label: merged(parts) for label, parts in segments.items()}
     floor = cyclictest_lateness(period, seconds)
     if floor is not None:
         results["cyclictest (machine floor)"] = floor

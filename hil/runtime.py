@@ -124,7 +124,7 @@ def _realtime_settings(realtime: bool):
     interval = sys.getswitchinterval()
     with threadpool_limits(limits=1):
         if realtime:
-            sys.setswitchinterval(0.0002)
+            sys.setswitchinterval(0.00005)
         try:
             yield
         finally:
