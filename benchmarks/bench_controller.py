@@ -19,10 +19,10 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.sim import SimulatedDriver  # noqa: E402
 from hil import build  # noqa: E402
 from hil.config import load_config  # noqa: E402
 from hil.loop import ControlLoop  # noqa: E402
+from hil.pacing import LockstepPacer  # noqa: E402
 from tests.oracle import OracleController  # noqa: E402
 
 STEPS = 10_000
@@ -45,10 +45,10 @@ def recorded_states(config, steps: int) -> np.ndarray:
             return self.inner.step(x, x_d, xdd_d, dt)
 
     period = config.control_period_s
-    loop = ControlLoop(SimulatedDriver(build.plant_config(config), period), build.sensing(config),
+    loop = ControlLoop(build.driver(config, realtime=False), build.sensing(config),
                        build.reference(config), Recording(build.controller(config)),
-                       build.safety(config), period)
-    asyncio.run(loop.run_lockstep(steps * period))
+                       build.safety(config), LockstepPacer(period))
+    asyncio.run(loop.run(steps * period))
     return np.array(states)
 
 
