@@ -84,6 +84,28 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--json", action="store_true")
     compare.set_defaults(handler=_compare)
 
+    emulate = commands.add_parser("emulate", help="stand in for the rig on a CAN bus (the crane "
+                                                  "emulator node, drivers/can_emulator.py)")
+    emulate.add_argument("config", type=Path, nargs="?", default=Path("configs/vcan.yaml"),
+                         help="the crane to simulate (its plant section); default configs/vcan.yaml")
+    emulate.add_argument("--channel", default=None, help="CAN channel (default: the config's, e.g. vcan0)")
+    emulate.add_argument("--interface", default=None, help="python-can interface (default: the config's)")
+    emulate.add_argument("--log", type=Path, help="write the emulator's ground truth to this MCAP file")
+    emulate.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    emulate.set_defaults(handler=_emulate)
+
+    board = commands.add_parser("emulate-board", help="stand in for a Quanser-style DAQ board on a "
+                                                      "serial port (drivers/daq_board_emulator.py)")
+    board.add_argument("config", type=Path, nargs="?", default=Path("configs/serial.yaml"),
+                       help="the crane to simulate (its plant section); default configs/serial.yaml")
+    where = board.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", help="serial port or pyserial URL to answer on")
+    where.add_argument("--pty", action="store_true",
+                       help="create a pseudo-terminal pair and print the path the runtime should open")
+    board.add_argument("--log", type=Path, help="write the emulator's ground truth to this MCAP file")
+    board.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    board.set_defaults(handler=_emulate_board)
+
     drivers = commands.add_parser("drivers", help="list the drivers that can be named in a config")
     drivers.set_defaults(handler=_drivers)
 
@@ -306,6 +328,35 @@ def _simulated_summary(config, kind: str, log_path: Path):
 
     outcome = runtime.run(config, kind, log_path)
     return summarize(_read_log(log_path)), outcome.result.fault
+
+
+def _emulate(args) -> int:
+    from drivers import can_emulator
+
+    return _run_emulator(args, can_emulator.run)
+
+
+def _emulate_board(args) -> int:
+    from drivers import daq_board_emulator
+
+    return _run_emulator(args, daq_board_emulator.run)
+
+
+def _run_emulator(args, run) -> int:
+    """An emulator owns a plant and speaks the wire protocol from the rig's side; the CLI gives
+    it the crane to simulate, its options and (on request) a log for its ground truth."""
+    from hil.build import plant_config
+    from hil.mcap_log import McapLog
+
+    config = load_config(args.config)
+    log = McapLog(args.log, metadata={"config": {"yaml": resolved_yaml(config), "role": args.command}}) \
+        if args.log else None
+    try:
+        with _stderr_logging():
+            return run(plant_config(config), config.control_period_s, config.driver.options, args, log)
+    finally:
+        if log is not None:
+            log.close()
 
 
 def _drivers(args) -> int:
