@@ -6,11 +6,12 @@ holds its own time ``t`` (seconds from the start of the run); the MCAP
 log_time and publish_time of the message are the same instant in nanoseconds.
 
 Writing (``McapLog``) is split in two so that the control loop never waits
-for the disk: ``write``, on the loop's thread, only serializes the message
-and puts the bytes on a bounded queue; a writer thread takes them off and
-appends them to the file. Reading (``read_run``) turns a whole file into numpy
-arrays, one per field, for analysis and plots; it also reads a file cut short
-by a crash, up to its last complete chunk.
+for the disk, nor for the interpreter lock: ``write``, on the loop's thread,
+only serializes the message and appends the bytes to a bounded buffer that
+goes down a pipe to a writer process, which appends them to the file. Reading
+(``read_run``) turns a whole file into numpy arrays, one per field, for
+analysis and plots; it also reads a file cut short by a crash, up to its last
+complete chunk.
 
 To add a topic, add one entry to ``TOPICS`` (and describe it in
 docs/log-schema.md); the writer and reader need no change.
@@ -18,13 +19,15 @@ docs/log-schema.md); the writer and reader need no change.
 
 from __future__ import annotations
 
-import queue
+import os
+import signal
 import struct
-import threading
+import subprocess
+import sys
 from collections import Counter
 from dataclasses import dataclass
 from os import PathLike
-from typing import Any, BinaryIO, NamedTuple
+from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
@@ -42,20 +45,25 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 # that stall around 0.5 ms (1 MiB, mcap's default, stalled a 1 ms tick for
 # 5-10 ms) and compress as well.
 #
-# Chunk size is also what a crash can lose: the writer thread flushes the file
+# Chunk size is also what a crash of the writer can lose: it flushes the file
 # after every record, so each chunk reaches the OS the moment mcap emits it,
-# and a killed process leaves every completed chunk readable; only the open
+# and a killed writer leaves every completed chunk readable; only the open
 # chunk (at most 64 KiB of messages) is lost. (Opening the file with
 # buffering=0 would not do this: mcap wraps an unbuffered file in a buffer of
-# its own, which only mcap can flush.) The OS still holds the data in its page
-# cache: a power cut can lose more.
+# its own, which only mcap can flush.) When the loop's process is killed, the
+# writer sees its pipe close and finishes the file. The OS still holds the
+# data in its page cache: a power cut can lose more.
 CHUNK_COMPRESSION = CompressionType.ZSTD
 CHUNK_SIZE = 64 * 1024
 
-# Messages that may wait for the writer thread: over 4 s of a 1 kHz loop that
-# writes 7 topics a tick, to ride out a disk stall without dropping. Full, it
-# holds some 10-20 MB of messages.
-QUEUE_SIZE = 32768
+# Bytes that may wait for the writer process, in the pipe (1 MiB where Linux
+# allows it) and in the caller's buffer: some 4 s of a 1 kHz loop writing 7
+# topics a tick, to ride out a disk stall without dropping.
+BUFFER_SIZE = 8 * 1024 * 1024
+# The caller hands its buffer to the pipe once it holds this much: one system
+# call every few ticks rather than one per message.
+_HAND_OVER = 16 * 1024
+_PIPE_SIZE = 1024 * 1024
 
 _ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
@@ -311,22 +319,68 @@ TOPICS: dict[str, dict] = {
 
 # --- Writing ----------------------------------------------------------------
 
-# Put on the queue by close(): the writer thread has nothing more to write.
-_STOP = object()
+# How the caller frames records for the writer process, on its stdin:
+# kind (u8), topic index or 0 (u8), t (f64), payload length (u32), payload.
+_FRAME = struct.Struct("<BBdI")
+_MESSAGE, _METADATA, _DROPS = 0, 1, 2
+_TOPIC_NAMES = tuple(sorted(TOPICS))
+_TOPIC_INDEX = {name: index for index, name in enumerate(_TOPIC_NAMES)}
 
 
-class _Metadata(NamedTuple):
-    """A metadata record waiting in the queue; messages wait as (topic, t, data) tuples."""
+def _checked_metadata(name: str, data: dict[str, str]) -> dict[str, str]:
+    """A copy of ``data``, refused here if mcap could not write it."""
+    if not all(isinstance(item, str) for pair in data.items() for item in pair):
+        raise TypeError(f"metadata {name!r}: keys and values must be strings: {data!r}")
+    return dict(data)
 
-    name: str
-    data: dict[str, str]
 
-    @classmethod
-    def checked(cls, name: str, data: dict[str, str]) -> _Metadata:
-        """A copy of ``data``, refused here if mcap could not write it in the writer thread."""
-        if not all(isinstance(item, str) for pair in data.items() for item in pair):
-            raise TypeError(f"metadata {name!r}: keys and values must be strings: {data!r}")
-        return cls(name, dict(data))
+class _FileWriter:
+    """The MCAP file itself: header, channels on first use, messages, metadata, summary."""
+
+    def __init__(self, path: str | PathLike[str]):
+        self._file = open(path, "wb")
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CHUNK_COMPRESSION)
+        self._writer.start(profile="", library="crane-hil")
+        self._file.flush()
+        # Channels are registered on a topic's first message, so the file lists
+        # only the topics this run actually produced.
+        self._channel_ids: dict[str, int] = {}
+        self.written = 0
+
+    def message(self, topic: str, t: float, data: bytes) -> None:
+        channel_id = self._channel_ids.get(topic)
+        if channel_id is None:
+            channel_id = self._register(topic)
+        stamp = round(t * 1e9)
+        self._writer.add_message(channel_id, log_time=stamp, data=data, publish_time=stamp)
+        self.written += 1
+        # Hands a chunk to the OS as soon as mcap emits one (see CHUNK_SIZE);
+        # with nothing new in the buffer it costs little.
+        self._file.flush()
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+        self._file.flush()
+
+    def finish(self, dropped: Counter) -> None:
+        """Add ``log_stats`` (messages written and dropped, in all and per topic), close."""
+        stats = {"messages": str(self.written), "dropped": str(sum(dropped.values()))}
+        for topic, count in sorted(dropped.items()):
+            stats[f"dropped {topic}"] = str(count)
+        self._writer.add_metadata("log_stats", stats)
+        self._writer.finish()
+        self._file.close()
+
+    def _register(self, topic: str) -> int:
+        schema = TOPICS[topic]
+        schema_id = self._writer.register_schema(
+            name=schema["title"], encoding="jsonschema", data=orjson.dumps(schema)
+        )
+        channel_id = self._writer.register_channel(
+            topic=topic, message_encoding="json", schema_id=schema_id
+        )
+        self._channel_ids[topic] = channel_id
+        return channel_id
 
 
 class McapLog:
@@ -340,26 +394,22 @@ class McapLog:
 
     ``write`` runs on the caller's (the control loop's) thread and does as
     little as it can: it serializes the message to JSON, which also copies any
-    numpy buffer the loop overwrites on its next tick, and puts the bytes on a
-    bounded queue. A writer thread named "mcap-writer" takes them off and
-    appends them to the file. When the queue is full (the disk has stalled for
-    seconds) ``write`` drops the message and counts it (``dropped``,
-    ``dropped_by_topic``) rather than stall the loop; ``close`` stores the
-    counts in the file as the metadata record ``log_stats``.
+    numpy buffer the loop overwrites on its next tick, and appends the bytes to
+    a buffer that a non-blocking pipe carries to a writer process
+    (``python -m hil.mcap_log``). A process, not a thread: a writer thread
+    would hold the interpreter lock for the mcap library's Python code, and the
+    loop would wait for it. When the pipe and the buffer are full (the disk has
+    stalled for seconds) ``write`` drops the message and counts it
+    (``dropped``, ``dropped_by_topic``) rather than stall the loop; the file's
+    metadata record ``log_stats`` holds the counts.
 
     A caller with no deadline, such as a lockstep simulation or a script
-    converting data, should pass ``threaded=False``: ``write`` then appends
-    to the file itself and loses nothing. Such a caller makes messages
-    several times faster than a writer thread writes them, and handing each
-    one across threads costs more than writing it.
+    converting data, should pass ``background=False``: ``write`` then appends
+    to the file itself and loses nothing; a writer process would only add the
+    cost of the hand-over.
 
-    If the writer thread fails (a full disk, say), the failure is kept
-    (``error``), every later ``write`` is a cheap drop, and ``close`` raises it
-    as ``LogError``.
-
-    Always close the log, or use the context manager: the writer thread is not
-    a daemon, so that the interpreter never kills it with messages unwritten,
-    and the interpreter therefore waits for it (forever, if nobody closes).
+    If the writer process fails (a full disk, say), every later ``write`` is a
+    cheap drop and ``close`` raises ``LogError`` with the writer's error.
 
     Messages may contain numpy arrays and numpy scalars. orjson serializes
     arrays only when they are C-contiguous with a float64, integer or bool
@@ -369,45 +419,32 @@ class McapLog:
 
     def __init__(
         self,
-        path: str | PathLike[str] | BinaryIO,
+        path: str | PathLike[str],
         metadata: dict[str, dict[str, str]] | None = None,
         *,
-        queue_size: int = QUEUE_SIZE,
-        threaded: bool = True,
+        background: bool = True,
+        buffer_size: int = BUFFER_SIZE,
     ) -> None:
-        """Start a log at ``path``, with ``metadata`` records written first.
-
-        ``path`` may also be a binary file object that is already open; the
-        log writes to it from the writer thread and flushes it, but leaves
-        closing it to the caller. It needs ``write``, ``flush`` and ``tell``
-        (which a pipe lacks: mcap records the offset of every chunk).
-        """
-        # Checked before the writer thread starts: a constructor that raised
-        # would leave nobody to stop it.
-        records = [_Metadata.checked(name, data) for name, data in (metadata or {}).items()]
-        self._owns_file = isinstance(path, (str, PathLike))
-        self._file = open(path, "wb") if self._owns_file else path
+        records = {name: _checked_metadata(name, data) for name, data in (metadata or {}).items()}
         self._destination = path
-        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
-        self._dropped: Counter[str] = Counter()  # by topic; changed only by write()
-        self._error: Exception | None = None  # set when the file could not be written
+        self._buffer_size = buffer_size
+        self._dropped: Counter[str] = Counter()
+        self._error: str | None = None  # why the writer process stopped early
         self._closed = False
-        # Only the writer thread uses these three, until close() has joined it.
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CHUNK_COMPRESSION)
-        # Channels are registered on a topic's first message, so the file lists
-        # only the topics this run actually produced.
-        self._channel_ids: dict[str, int] = {}
-        self._written = 0  # messages handed to the mcap writer
-        if threaded:
-            self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=False)
-            self._thread.start()
-            for record in records:
-                self._queue.put(record)
+        self._pending = bytearray()
+        if background:
+            self._file_writer = None
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "hil.mcap_log", os.fspath(path)],
+                stdin=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+            self._pipe = self._process.stdin.fileno()
+            os.set_blocking(self._pipe, False)
+            _grow_pipe(self._pipe)
         else:
-            self._thread = None
-            self._start_file()
-            for record in records:
-                self._append(record)
+            self._process = None
+            self._file_writer = _FileWriter(path)
+        for name, data in records.items():
+            self.add_metadata(name, data)
 
     def __enter__(self) -> McapLog:
         return self
@@ -416,45 +453,41 @@ class McapLog:
         self.close()
 
     def write(self, topic: str, t: float, message: dict[str, Any]) -> None:
-        """Queue ``message`` (which already holds ``"t": t``) for ``topic``.
-
-        Never waits on the disk unless the log was made with ``threaded=False``.
+        """Log ``message`` (which already holds ``"t": t``) on ``topic``; never waits for the
+        disk unless the log was made with ``background=False``.
 
         ``t`` is seconds from the start of the run; it becomes the message's
         log_time and publish_time in nanoseconds. An unknown topic or a closed
         log raises ``ValueError`` here, in the caller.
         """
         self._check_open()
-        if topic not in TOPICS:
+        index = _TOPIC_INDEX.get(topic)
+        if index is None:
             raise ValueError(f"unknown topic {topic!r}; known topics: {sorted(TOPICS)}")
-        if self._error is not None:  # nothing queued now would ever be written
-            self._dropped[topic] += 1
-            return
         data = orjson.dumps(message, option=_ORJSON_OPTIONS)
-        if self._thread is None:
-            self._append((topic, t, data))
+        if self._file_writer is not None:
+            self._file_writer.message(topic, t, data)
             return
-        try:
-            self._queue.put_nowait((topic, t, data))
-        except queue.Full:
+        if self._error is not None or len(self._pending) + len(data) > self._buffer_size:
             self._dropped[topic] += 1
+            return
+        self._pending += _FRAME.pack(_MESSAGE, index, t, len(data))
+        self._pending += data
+        if len(self._pending) >= _HAND_OVER:
+            self._hand_over()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """Queue a metadata record: a name and string-to-string key/values.
-
-        Unlike ``write`` this waits for room in the queue rather than drop the
-        record: call it before or after the run, not from the control loop.
-        """
+        """A metadata record: a name and string-to-string key/values (never dropped)."""
         self._check_open()
-        record = _Metadata.checked(name, data)
-        if self._thread is None:
-            self._append(record)
+        data = _checked_metadata(name, data)
+        if self._file_writer is not None:
+            self._file_writer.metadata(name, data)
         else:
-            self._queue.put(record)
+            self._send(_METADATA, 0, orjson.dumps({"name": name, "data": data}))
 
     @property
     def dropped(self) -> int:
-        """How many messages ``write`` has dropped: the queue was full, or the writer had failed."""
+        """How many messages ``write`` has dropped: the buffer was full, or the writer had failed."""
         return sum(self._dropped.values())
 
     @property
@@ -462,99 +495,93 @@ class McapLog:
         """``dropped``, per topic; topics with no drops are absent."""
         return dict(self._dropped)
 
-    @property
-    def error(self) -> Exception | None:
-        """Why the file could not be written, or None; ``close`` raises it as ``LogError``."""
-        return self._error
-
     def close(self) -> int:
-        """Write what is queued, add ``log_stats``, finish the file; return ``dropped``.
+        """Write what is buffered, add ``log_stats``, finish the file; return ``dropped``.
 
-        Raises ``LogError`` (its cause the original error) if the file could
-        not be written. Calling it again does nothing but return ``dropped``.
+        Raises ``LogError`` if the file could not be written. Calling it again
+        does nothing but return ``dropped``.
         """
         if self._closed:
             return self.dropped
         self._closed = True
-        if self._thread is not None:
-            # Waits only while the queue is full, and the writer thread keeps
-            # taking items off it even after a failure.
-            self._queue.put(_STOP)
-            self._thread.join()
-        # The writer thread has ended: from here on this thread owns the writer.
+        if self._file_writer is not None:
+            self._file_writer.finish(self._dropped)
+            return self.dropped
+        self._send(_DROPS, 0, orjson.dumps(dict(self._dropped)))
+        os.set_blocking(self._pipe, True)
         try:
-            if self._error is None:
-                self._writer.add_metadata("log_stats", self._log_stats())
-                self._writer.finish()
-                self._file.flush()
-        except Exception as error:
-            self._error = error
-        if self._owns_file:
-            try:
-                self._file.close()
-            except OSError as error:  # its flush fails again after a failed write
-                self._error = self._error or error
-        if self._error is not None:
-            raise LogError(
-                f"could not write the run log {self._destination}: {self._error!r}"
-            ) from self._error
+            self._hand_over()
+            self._process.stdin.close()
+        except OSError as error:
+            self._error = self._error or repr(error)
+        stderr = self._process.stderr.read()
+        self._process.stderr.close()
+        if self._process.wait() != 0:
+            reason = stderr.decode(errors="replace").strip().splitlines()
+            raise LogError(f"could not write the run log {self._destination}: "
+                           f"{reason[-1] if reason else self._error or 'writer process failed'}")
         return self.dropped
 
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError("cannot write to a closed McapLog")
 
-    def _run(self) -> None:
-        """The writer thread: the file's header, then every queued record until ``_STOP``."""
-        try:
-            self._start_file()
-            while (item := self._queue.get()) is not _STOP:
-                self._append(item)
-        except Exception as error:  # kept for close() to raise: it must not pass unseen
-            self._error = error
-            # Keep emptying the queue: add_metadata() and close() wait for room.
-            while self._queue.get() is not _STOP:
-                pass
+    def _send(self, kind: int, index: int, payload: bytes) -> None:
+        """Queue a record that must not be dropped (metadata, the drop counts)."""
+        self._pending += _FRAME.pack(kind, index, 0.0, len(payload))
+        self._pending += payload
+        self._hand_over()
 
-    def _start_file(self) -> None:
-        self._writer.start(profile="", library="crane-hil")
-        self._file.flush()
+    def _hand_over(self) -> None:
+        """Move as much of the buffer into the pipe as it takes now (all of it, once blocking)."""
+        if self._error is not None:
+            self._pending.clear()
+            return
+        while self._pending:
+            try:
+                sent = os.write(self._pipe, self._pending)
+            except BlockingIOError:
+                return
+            except BrokenPipeError:  # the writer process has died; close() says why
+                self._error = "the writer process stopped"
+                self._pending.clear()
+                return
+            del self._pending[:sent]
 
-    def _append(self, item) -> None:
-        """One metadata record or message into the file (on the writer thread, if there is one)."""
-        if isinstance(item, _Metadata):
-            self._writer.add_metadata(item.name, item.data)
+
+def _grow_pipe(fd: int) -> None:
+    """Ask Linux for a 1 MiB pipe (the default 64 KiB is a tenth of a second of log)."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_SIZE)
+    except OSError:
+        pass  # the limit in /proc/sys/fs/pipe-max-size may be lower: the buffer still holds
+
+
+def _writer_process(path: str) -> None:
+    """``python -m hil.mcap_log PATH``: read framed records from stdin until it closes, write
+    them to PATH, finish the file. Signals are ignored: the pipe closing is the only stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    writer = _FileWriter(path)
+    dropped: Counter[str] = Counter()
+    stream = sys.stdin.buffer
+    while header := stream.read(_FRAME.size):
+        if len(header) < _FRAME.size:
+            break  # the caller died mid-record: finish with what came whole
+        kind, index, t, length = _FRAME.unpack(header)
+        payload = stream.read(length)
+        if len(payload) < length:
+            break
+        if kind == _MESSAGE:
+            writer.message(_TOPIC_NAMES[index], t, payload)
+        elif kind == _METADATA:
+            record = orjson.loads(payload)
+            writer.metadata(record["name"], record["data"])
         else:
-            self._add_message(*item)
-        # Hands a chunk to the OS as soon as mcap emits one (see CHUNK_SIZE);
-        # with nothing new in the buffer it costs little.
-        self._file.flush()
-
-    def _add_message(self, topic: str, t: float, data: bytes) -> None:
-        channel_id = self._channel_ids.get(topic)
-        if channel_id is None:
-            channel_id = self._register(topic)
-        stamp = round(t * 1e9)
-        self._writer.add_message(channel_id, log_time=stamp, data=data, publish_time=stamp)
-        self._written += 1
-
-    def _register(self, topic: str) -> int:
-        schema = TOPICS[topic]
-        schema_id = self._writer.register_schema(
-            name=schema["title"], encoding="jsonschema", data=orjson.dumps(schema)
-        )
-        channel_id = self._writer.register_channel(
-            topic=topic, message_encoding="json", schema_id=schema_id
-        )
-        self._channel_ids[topic] = channel_id
-        return channel_id
-
-    def _log_stats(self) -> dict[str, str]:
-        """The ``log_stats`` record: messages written and dropped, in all and per topic."""
-        stats = {"messages": str(self._written), "dropped": str(self.dropped)}
-        for topic, count in sorted(self._dropped.items()):
-            stats[f"dropped {topic}"] = str(count)
-        return stats
+            dropped.update(orjson.loads(payload))
+    writer.finish(dropped)
 
 
 # --- Reading ----------------------------------------------------------------
@@ -664,3 +691,7 @@ def _flatten(message: dict, prefix: str = "") -> dict[str, Any]:
 def _to_columns(messages: list[dict]) -> dict[str, np.ndarray]:
     rows = [_flatten(message) for message in messages]
     return {field: np.asarray([row[field] for row in rows]) for field in rows[0]}
+
+
+if __name__ == "__main__":
+    _writer_process(sys.argv[1])

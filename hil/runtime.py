@@ -72,7 +72,7 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
     period = config.control_period_s
     pacer = PACERS[pacing](period)
     # Lockstep has no deadline to protect: it writes the log itself and loses nothing.
-    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), threaded=realtime)
+    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), background=realtime)
            if log_path else None)
     loop = ControlLoop(driver, build.sensing(config), build.reference(config),
                        build.controller(config, kind), build.safety(config), pacer,
@@ -118,8 +118,9 @@ def _realtime_settings(realtime: bool):
     """One BLAS thread always; in real time also a short GIL switch interval.
 
     The step's products are small, and a second OpenBLAS thread spinning on the other core made
-    the rank-1 update four times slower. The log's writer thread holds the GIL for up to the
-    switch interval (5 ms by default) at a time, longer than a whole control period.
+    the rank-1 update four times slower. Any other thread (a bus library's receiver, the
+    stderr log listener) may hold the GIL for up to the switch interval, 5 ms by default: longer
+    than a whole control period.
     """
     interval = sys.getswitchinterval()
     with threadpool_limits(limits=1):

@@ -1,16 +1,15 @@
-"""The run log's writer thread: order, drops, crash safety and failures, on real files.
+"""The run log's writer process: order, drops, crash safety and failures, on real files.
 
-Slow or broken disks are stood in for by file objects (McapLog accepts an open binary file)
-that wait on an Event or raise, never by patching the log's own code.
+A stalled disk is a writer process stopped with SIGSTOP; a full disk is /dev/full. Nothing
+patches the log's own code.
 """
 
-import errno
 import json
 import os
 import signal
 import subprocess
 import sys
-import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,59 +36,13 @@ def truth_x(t: np.ndarray) -> np.ndarray:
     return np.repeat(t[:, None], 8, axis=1)
 
 
-class _FileStandIn:
-    """A real file on disk behind the three methods mcap's writer uses."""
-
-    def __init__(self, path: Path):
-        self._file = open(path, "wb")
-
-    def write(self, data: bytes) -> int:
-        return self._file.write(data)
-
-    def tell(self) -> int:
-        return self._file.tell()
-
-    def flush(self) -> None:
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-
-class StalledDisk(_FileStandIn):
-    """Every write waits until the test opens the gate."""
-
-    def __init__(self, path: Path):
-        super().__init__(path)
-        self.writer_waiting = threading.Event()
-        self.gate = threading.Event()
-
-    def write(self, data: bytes) -> int:
-        self.writer_waiting.set()
-        self.gate.wait()
-        return super().write(data)
-
-
-class FullDisk(_FileStandIn):
-    """A disk with room for `capacity` bytes: a write that does not fit raises ENOSPC."""
-
-    def __init__(self, path: Path, capacity: int):
-        super().__init__(path)
-        self.capacity = capacity
-
-    def write(self, data: bytes) -> int:
-        if self.tell() + len(data) > self.capacity:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return super().write(data)
-
-
 def test_messages_written_by_the_caller_all_arrive_in_order_with_their_times(tmp_path):
     path = tmp_path / "run.mcap"
     ticks = 3000  # several 64 KiB chunks
     x = np.empty(8)  # one buffer, overwritten every tick as the loop does
     written = []
-    # Room for every message, so none may be dropped however the writer thread is scheduled.
-    with McapLog(path, queue_size=2 * ticks) as log:
+    # Room for every message, so none may be dropped however the writer process is scheduled.
+    with McapLog(path, buffer_size=64 * 1024 * 1024) as log:
         for t in times(ticks):
             x[:] = t
             log.write("/plant/truth", t, {"t": t, "x": x})
@@ -114,46 +67,46 @@ def test_messages_written_by_the_caller_all_arrive_in_order_with_their_times(tmp
     np.testing.assert_array_equal(run.series("/crane/command")["t"], times(ticks))
 
 
-def test_a_full_queue_drops_and_counts_without_blocking_the_caller(tmp_path):
+def test_a_full_buffer_drops_and_counts_without_blocking_the_caller(tmp_path):
     path = tmp_path / "run.mcap"
-    disk = StalledDisk(path)
-    queue_size, total = 4, 100
-    with McapLog(disk, queue_size=queue_size) as log:
+    total = 20000  # some 4 MB: more than the pipe and a 64 KiB buffer hold together
+    with McapLog(path, buffer_size=64 * 1024) as log:
+        os.kill(log._process.pid, signal.SIGSTOP)  # the disk stalls: the writer takes nothing
         try:
-            disk.writer_waiting.wait()  # the writer thread is stuck writing the file's header
             for t in times(total):
-                log.write("/plant/truth", t, truth(t))
-            # Every write has returned while the writer thread was still stuck.
-            assert not disk.gate.is_set()
-            assert log.dropped == total - queue_size
-            assert log.dropped_by_topic == {"/plant/truth": total - queue_size}
+                log.write("/plant/truth", t, truth(t))  # returns although nothing drains
+            dropped = log.dropped
+            assert 0 < dropped < total
+            assert log.dropped_by_topic == {"/plant/truth": dropped}
         finally:
-            disk.gate.set()
-    disk.close()
-
+            os.kill(log._process.pid, signal.SIGCONT)
     run = read_run(path)
-    np.testing.assert_array_equal(run.series("/plant/truth")["t"], times(queue_size))
+    assert run.complete
+    kept = run.series("/plant/truth")["t"]
+    assert len(kept) == total - dropped
+    # What was kept arrived whole and in order, and starts with the oldest.
+    assert np.all(np.isin(kept, times(total))) and np.all(np.diff(kept) > 0)
+    np.testing.assert_array_equal(kept[:1000], times(1000))
     assert run.metadata["log_stats"] == {
-        "messages": str(queue_size),
-        "dropped": str(total - queue_size),
-        "dropped /plant/truth": str(total - queue_size),
+        "messages": str(total - dropped),
+        "dropped": str(dropped),
+        "dropped /plant/truth": str(dropped),
     }
 
 
-def test_an_unthreaded_log_loses_nothing_however_fast_the_caller_writes(tmp_path):
+def test_a_foreground_log_loses_nothing_however_fast_the_caller_writes(tmp_path):
     path = tmp_path / "run.mcap"
-    n = 2000  # far more than the queue holds, written faster than a writer thread writes
-    threads = {thread.name for thread in threading.enumerate()}
-    with McapLog(path, queue_size=4, threaded=False) as log:
+    n = 20000  # far more than a 64 KiB buffer holds
+    with McapLog(path, background=False, buffer_size=64 * 1024) as log:
+        assert log._process is None  # written in this process, as it goes
         for t in times(n):
             log.write("/plant/truth", t, truth(t))
-        assert {thread.name for thread in threading.enumerate()} == threads  # no writer thread
     assert log.dropped == 0
     np.testing.assert_array_equal(read_run(path).series("/plant/truth")["t"], times(n))
 
 
 # Writes /plant/truth like a 1 kHz loop would, announces when `announce_after` messages are
-# written, and goes on until it is killed.
+# written, and goes on until it is killed. It prints its writer process's pid first.
 _WRITER_PROCESS = """
 import sys, time
 import numpy as np
@@ -161,6 +114,7 @@ from hil.mcap_log import McapLog
 
 path, announce_after = sys.argv[1], int(sys.argv[2])
 log = McapLog(path)
+print(log._process.pid, flush=True)
 k = 0
 while True:
     t = k * 1e-3
@@ -168,34 +122,73 @@ while True:
     k += 1
     if k == announce_after:
         print("written", flush=True)
-    time.sleep(1e-4)  # a control loop idles between ticks; the writer thread runs then
+    time.sleep(1e-4)  # a control loop idles between ticks
 """
 
 
-def test_after_kill_9_every_completed_chunk_is_readable(tmp_path):
-    path = tmp_path / "killed.mcap"
-    # Messages one 64 KiB chunk holds (31 bytes of record header each); announcing after 12
-    # chunks' worth leaves even a writer that is several chunks behind above half of them.
-    record_bytes = len(orjson.dumps(truth(1.234), option=orjson.OPT_SERIALIZE_NUMPY)) + 31
-    announce_after = 12 * (CHUNK_SIZE // record_bytes)
+def start_writing(path, announce_after):
     process = subprocess.Popen(
         [sys.executable, "-c", _WRITER_PROCESS, str(path), str(announce_after)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    writer_pid = int(process.stdout.readline())
+    return process, writer_pid
+
+
+def wait_gone(pid):
+    """Until the writer process has finished (it is not our child: poll)."""
+    for _ in range(600):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"writer process {pid} still running")
+
+
+def test_after_kill_9_of_the_loop_the_writer_finishes_the_file(tmp_path):
+    path = tmp_path / "killed.mcap"
+    announce_after = 5000
+    process, writer_pid = start_writing(path, announce_after)
     try:
         line = process.stdout.readline()
     finally:
         process.send_signal(signal.SIGKILL)  # also if reading failed: never leave it running
         _, stderr = process.communicate()
     assert line == "written\n", stderr
-    assert process.returncode == -signal.SIGKILL
+    wait_gone(writer_pid)  # its pipe closed with the loop: it writes the summary and ends
+
+    run = read_run(path)
+    assert run.complete
+    t = run.series("/plant/truth")["t"]
+    # Everything handed over before the kill; at most the last hand-over's worth was still
+    # in the killed process's buffer.
+    record_bytes = len(orjson.dumps(truth(1.234), option=orjson.OPT_SERIALIZE_NUMPY)) + 14
+    assert len(t) >= announce_after - 16 * 1024 // record_bytes - 1
+    np.testing.assert_array_equal(t, times(len(t)))
+    np.testing.assert_array_equal(run.series("/plant/truth")["x"], truth_x(t))
+
+
+def test_after_kill_9_of_the_writer_every_completed_chunk_is_readable(tmp_path):
+    path = tmp_path / "killed.mcap"
+    record_bytes = len(orjson.dumps(truth(1.234), option=orjson.OPT_SERIALIZE_NUMPY)) + 31
+    announce_after = 12 * (CHUNK_SIZE // record_bytes)
+    process, writer_pid = start_writing(path, announce_after)
+    try:
+        line = process.stdout.readline()
+        time.sleep(0.5)  # let the writer catch up with what was handed over
+    finally:
+        os.kill(writer_pid, signal.SIGKILL)
+        process.send_signal(signal.SIGKILL)
+        _, stderr = process.communicate()
+    assert line == "written\n", stderr
 
     run = read_run(path)
     assert not run.complete
     assert "log_stats" not in run.metadata
     t = run.series("/plant/truth")["t"]
     assert len(t) >= announce_after // 2
-    assert np.all(np.diff(t) > 0)
+    np.testing.assert_array_equal(t, times(len(t)))
     np.testing.assert_array_equal(run.series("/plant/truth")["x"], truth_x(t))
 
 
@@ -227,30 +220,15 @@ def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
             assert len(read_t) >= np.count_nonzero(np.round(times(n) * 1e9) <= last_time), cut
 
 
-def test_a_failing_disk_is_raised_by_close_and_later_writes_are_dropped(tmp_path):
-    path = tmp_path / "run.mcap"
-    disk = FullDisk(path, capacity=2 * CHUNK_SIZE)
-    log = McapLog(disk)
-    try:
-        k = 0
-        while log.error is None:  # until the writer thread has hit the full disk
-            log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
-            k += 1
-        dropped = log.dropped
+def test_a_failing_disk_is_raised_by_close_and_later_writes_are_dropped():
+    log = McapLog("/dev/full")  # every write fails: No space left on device
+    log._process.wait(timeout=60)  # the writer fails on the file's header and ends
+    for k in range(1000):  # enough for a hand-over to meet the closed pipe
         log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
-        assert log.dropped == dropped + 1
-    finally:  # closed whatever happened: an open log's writer thread would keep pytest running
-        with pytest.raises(LogError, match="No space left on device") as raised:
-            log.close()
-    assert isinstance(raised.value.__cause__, OSError)
-    assert raised.value.__cause__.errno == errno.ENOSPC
-    assert log.close() == dropped + 1  # once raised, closing again only reports
-    disk.close()
-
-    run = read_run(path)  # what reached the disk before it filled is still readable
-    assert not run.complete
-    read_t = run.series("/plant/truth")["t"]
-    np.testing.assert_array_equal(read_t, times(len(read_t)))
+    assert log.dropped > 0
+    with pytest.raises(LogError, match="No space left on device"):
+        log.close()
+    assert log.close() == log.dropped  # once raised, closing again only reports
 
 
 def test_an_unknown_topic_is_refused_in_the_caller_and_the_log_goes_on(tmp_path):
@@ -259,7 +237,6 @@ def test_an_unknown_topic_is_refused_in_the_caller_and_the_log_goes_on(tmp_path)
         with pytest.raises(ValueError, match="/crane/nonsense"):
             log.write("/crane/nonsense", 0.0, {"t": 0.0})
         log.write("/plant/truth", 0.0, truth(0.0))
-    assert log.error is None
     assert log.dropped == 0
     assert read_run(path).series("/plant/truth")["t"].tolist() == [0.0]
 
@@ -268,8 +245,7 @@ def test_metadata_that_is_not_strings_is_refused_before_anything_starts(tmp_path
     path = tmp_path / "run.mcap"
     with pytest.raises(TypeError, match="config"):
         McapLog(path, metadata={"config": {"duration_s": 25.0}})
-    assert not path.exists()
-    assert "mcap-writer" not in {thread.name for thread in threading.enumerate()}
+    assert not path.exists()  # refused before any writer process was started
 
 
 def test_timing_every_tick_and_sparse_safety_events_round_trip(tmp_path):
