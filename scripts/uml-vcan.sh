@@ -34,7 +34,7 @@ MODULES=(can can-raw can-bcm can-dev vcan)
 
 usage() {
     sed -n '2,/^set -euo/{/^set -euo/d;s/^# \{0,1\}//;p}' "$0" >&2
-    exit 2
+    exit "${1:-2}"
 }
 say() { printf 'uml-vcan: %s\n' "$*" >&2; }
 unavailable() {
@@ -47,7 +47,7 @@ while [ $# -gt 0 ]; do
     case "$1" in
         --setup-only) setup_only=1; shift ;;
         --) shift; break ;;
-        -h|--help) usage ;;
+        -h|--help) usage 0 ;;
         -*) say "unknown option $1"; usage ;;
         *) break ;;
     esac
@@ -105,7 +105,7 @@ debian_mirror() {
                     /^[[:space:]]*$/ { if (deb && uris != "") print uris; deb = 0; uris = ""; next }
                     /^Types:/ { deb = ($0 ~ /[[:space:]]deb([[:space:]]|$)/) }
                     /^URIs:/ { sub(/^URIs:[[:space:]]*/, ""); uris = $0 }
-                    END { if (deb && uris != "") print uris }' "$f" | tr ' ' '\n' ;;
+                    END { if (deb && uris != "") print uris }' "$f" | tr ' ' '\n') ;;
             *)
                 uri=$(sed -n -E 's/^[[:space:]]*deb[[:space:]]+(\[[^]]*\][[:space:]]+)?([^[:space:]]+).*/\2/p' "$f") ;;
         esac
@@ -153,16 +153,17 @@ setup() {
         dpkg-deb -x "$deb" "$work/root" || unavailable "cannot unpack $(basename "$deb")"
     done
     [ -x "$work/root/usr/bin/linux.uml" ] || unavailable "the user-mode-linux package has no usr/bin/linux.uml"
-    lib="$CACHE/root/usr/lib/$(gcc -print-multiarch 2>/dev/null || echo x86_64-linux-gnu)"
-    [ -e "$work/root/${lib#"$CACHE/root/"}/ld-linux-x86-64.so.2" ] || lib="$CACHE/root/usr/lib/x86_64-linux-gnu"
+    # The directory of sid's dynamic loader and libc, as it will be once moved into the cache.
+    lib=$(cd "$work/root" && find . -name 'ld-linux-x86-64.so.2' -path '*/lib/*' | head -n 1)
+    [ -n "$lib" ] || unavailable "libc6 from sid has no ld-linux-x86-64.so.2"
+    lib="$CACHE/root/$(dirname "${lib#./}")"
     local patchelf
     patchelf=$(host_tool patchelf patchelf)
-    # Point the kernel binary at sid's glibc (it needs a newer one than the host's), using the
-    # paths it will have once moved into the cache.
+    # Point the kernel binary at sid's glibc (it needs a newer one than the host's).
     cp "$work/root/usr/bin/linux.uml" "$work/linux"
     "$patchelf" --set-interpreter "$lib/ld-linux-x86-64.so.2" --set-rpath "$lib" "$work/linux" \
         || unavailable "patchelf failed on linux.uml"
-    (cd "$work" && for deb in *.deb; do dpkg-deb -f "$deb" Package Version | paste -sd' '; done) > "$work/ready"
+    for deb in "$work"/*.deb; do dpkg-deb --show --showformat='${Package} ${Version}\n' "$deb"; done > "$work/ready"
     rm -rf "$CACHE/root" "$CACHE/linux" "$CACHE/ready"
     mv "$work/root" "$CACHE/root"
     mv "$work/linux" "$CACHE/linux"
@@ -171,28 +172,28 @@ setup() {
     mv "$work/ready" "$CACHE/ready"
     rm -rf "$work"
     trap - EXIT
-    say "UML ready in $CACHE: $(paste -sd';' "$CACHE/ready")"
+    say "UML ready in $CACHE: $(paste -sd',' "$CACHE/ready" | sed 's/,/, /g')"
 }
 
 # The .ko files for MODULES and their dependencies, dependencies first (from modules.dep).
 module_files() {
     local moddir=$1
-    declare -A dep=() path=() done=()
+    declare -A dep=() path=() seen=()
     local line name file deps d
     while IFS= read -r line; do
         file=${line%%:*}
         deps=${line#*:}
-        name=$(basename "$file"); name=${name%%.ko*}; name=${name//_/-}
+        name=${file##*/}; name=${name%%.ko*}; name=${name//_/-}
         path[$name]=$file
         dep[$name]=$deps
     done < "$moddir/modules.dep"
     visit() {
         local n=$1 f
-        [ -n "${done[$n]:-}" ] && return 0
+        [ -n "${seen[$n]:-}" ] && return 0
         [ -n "${path[$n]:-}" ] || { say "module $n not found in $moddir"; return 1; }
-        done[$n]=1
+        seen[$n]=1
         for f in ${dep[$n]}; do
-            f=$(basename "$f"); f=${f%%.ko*}
+            f=${f##*/}; f=${f%%.ko*}
             visit "${f//_/-}" || return 1
         done
         printf '%s\n' "$moddir/${path[$n]}"
@@ -223,6 +224,7 @@ run=$(mktemp -d "$CACHE/runs/run.XXXXXX")
 upid= tpids=() wpid=
 cleanup() {
     local p
+    set +e
     [ -n "$upid" ] && kill -KILL "$upid" 2>/dev/null
     for p in "${tpids[@]}" $wpid; do kill "$p" 2>/dev/null; done
     wait 2>/dev/null
@@ -250,7 +252,6 @@ mkdir "$run/tmp"
 export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 fail() { printf '%s\n' "$*" > "$run/vcan-failed"; }
 poweroff() { sync; echo o > /proc/sysrq-trigger; while :; do sleep 1; done; }
-exec </dev/null >>"$run/console.log" 2>&1
 mount -t proc proc /proc
 echo booted > "$run/booted"
 mount -t sysfs sysfs /sys
