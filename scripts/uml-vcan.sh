@@ -144,7 +144,7 @@ setup() {
           -o APT::Get::List-Cleanup=0)
     [ "$(id -u)" = 0 ] && opts+=(-o APT::Sandbox::User=root)
     say "downloading user-mode-linux and libc6 from $mirror sid (first use only)"
-    apt-get "${opts[@]}" update >&2 \
+    apt-get "${opts[@]}" --error-on=any update >&2 \
         || unavailable "apt-get update of $mirror sid failed"
     (cd "$work" && apt-get "${opts[@]}" download user-mode-linux libc6 >&2) \
         || unavailable "apt-get download user-mode-linux libc6 from $mirror sid failed"
@@ -298,7 +298,7 @@ if [ "$boot_timeout" != 0 ]; then
     ) & wpid=$!
 fi
 set +e
-wait "$upid"
+wait "$upid" 2>/dev/null
 ucode=$?
 upid=
 wait "${tpids[@]}"
