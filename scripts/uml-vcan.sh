@@ -179,7 +179,7 @@ setup() {
 module_files() {
     local moddir=$1
     declare -A dep=() path=() seen=()
-    local line name file deps d
+    local line name file deps
     while IFS= read -r line; do
         file=${line%%:*}
         deps=${line#*:}
@@ -221,7 +221,7 @@ bash=$(command -v bash)
 
 mkdir -p "$CACHE/runs"
 run=$(mktemp -d "$CACHE/runs/run.XXXXXX")
-upid= tpids=() wpid=
+upid="" tpids=() wpid=""
 cleanup() {
     local p
     set +e
