@@ -90,6 +90,7 @@ class ControlLoop:
         first = pacer.start()
         index = -1
         previous = first - period
+        previous_sample = None
         last_warning = -float("inf")
         ticks_per_second = max(1, round(1.0 / period))
         clock = time.perf_counter
@@ -104,16 +105,21 @@ class ControlLoop:
             previous = now
             if dt > self.gap_limit_s:
                 raise LoopGap(f"{dt * 1e3:.1f} ms between ticks (limit {self.gap_limit_s * 1e3:.0f} ms)")
-            missed = expired - 1
+            self.t = t
+            lateness = now - (first + index * period) if pacer.measures_lateness else 0.0
+            started = clock()
+            read_s, update_s, write_s, sample_t = await self._tick(t, dt, clock)
+            total_s = clock() - started
+            if pacer.measures_lateness:
+                missed = expired - 1
+            else:  # the driver paces: a gap in its sample times is what was missed
+                missed = 0 if previous_sample is None else max(
+                    0, round((sample_t - previous_sample) / period) - 1)
+                previous_sample = sample_t
             if missed and now - last_warning >= self.overrun_warning_interval_s:
                 last_warning = now
                 log.warning("overrun at t = %.3f s: %d deadline(s) missed (%d so far)",
                             t, missed, self.timing.missed + missed)
-            self.t = t
-            lateness = now - (first + index * period) if pacer.measures_lateness else 0.0
-            started = clock()
-            read_s, update_s, write_s = await self._tick(t, dt, clock)
-            total_s = clock() - started
             self.timing.add(lateness, read_s, update_s, write_s, total_s, missed)
             if self.log is not None:
                 self.log.write("/crane/timing", t, {
@@ -123,8 +129,9 @@ class ControlLoop:
             if on_second is not None and self.timing.ticks % ticks_per_second == 1:
                 on_second(self)
 
-    async def _tick(self, t: float, dt: float, clock) -> tuple[float, float, float]:
-        """One read -> update -> write cycle; returns the three phases' durations."""
+    async def _tick(self, t: float, dt: float, clock) -> tuple[float, float, float, float]:
+        """One read -> update -> write cycle; returns the three phases' durations and the
+        sample time of the measurement."""
         start = clock()
         try:
             measurement = await self.driver.read()
@@ -155,7 +162,7 @@ class ControlLoop:
         if self.log is not None:
             self._record(t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied)
             self._log_safety(events)
-        return read_done - start, update_done - read_done, write_done - update_done
+        return read_done - start, update_done - read_done, write_done - update_done, measurement.t
 
     def _fault(self, error: Exception) -> str:
         """Name the cause and log it as a fault event; the caller stops."""

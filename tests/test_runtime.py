@@ -91,6 +91,37 @@ def test_missed_deadlines_are_counted_and_skipped(paper_config):
     np.testing.assert_allclose(controller.dts, np.array([1, 1, 3, 1, 2, 1]) * period)
 
 
+class SkippingSamplesDriver(SimulatedDriver):
+    """A hardware-clocked board whose samples come at scripted indices (gaps: missed samples)."""
+
+    def __init__(self, context, sample_indices, loop_to_stop):
+        super().__init__(context)
+        self.sample_indices = list(sample_indices)
+        self.loop_to_stop = loop_to_stop
+
+    async def read(self):
+        measurement = await super().read()
+        index = self.sample_indices.pop(0)
+        if not self.sample_indices:
+            self.loop_to_stop[0].request_stop("script done")
+        return measurement._replace(t=index * self.context.period_s)
+
+
+def test_driver_pacing_counts_the_samples_the_loop_missed(paper_config):
+    from hil.pacing import DriverPacer
+
+    context = build.driver(paper_config, realtime=False).context
+    loop_ref = []
+    driver = SkippingSamplesDriver(context, [1, 2, 3, 6, 7, 9, 10], loop_ref)
+    loop = make_loop(paper_config, DriverPacer(paper_config.control_period_s), driver=driver,
+                     gap_limit_s=3600.0)
+    loop_ref.append(loop)
+    result = asyncio.run(loop.run())
+    assert result.fault is None and result.stop_reason == "script done"
+    assert result.steps == 7
+    assert result.timing.missed == 2 + 1  # samples 4, 5 and 8 never reached the loop
+
+
 def test_a_gap_over_the_limit_is_a_fault_with_zero_volts(paper_config, tmp_path):
     period = paper_config.control_period_s
     pacer = ScriptedPacer(period, [1] * 50, extra_delay_s={20: 0.2})  # the host paused 200 ms
@@ -300,7 +331,8 @@ def test_the_cli_runs_an_entry_point_driver(tmp_path, write_config):
     assert '"steps": 201' in result.stdout
     listed = subprocess.run([sys.executable, "-m", "hil.cli", "drivers"], cwd=REPO, env=environment,
                             capture_output=True, text=True, timeout=60)
-    assert listed.stdout.split() == ["sim", "lab"]
+    names = listed.stdout.split()
+    assert names[0] == "sim" and names[-1] == "lab"  # built-ins first, then plug-ins
 
 
 def test_a_driver_error_is_a_driver_fault(paper_config):
