@@ -82,9 +82,24 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
         with _realtime_settings(realtime):
             result = asyncio.run(_drive(loop, duration_s or config.duration_s, on_second,
                                         handle_signals))
+        if log is not None:
+            log.add_metadata("timing", _timing_record(result))
     finally:
         dropped = log.close() if log is not None else 0
     return Run(result, Path(log_path) if log_path else None, dropped)
+
+
+def _timing_record(result: RunResult) -> dict[str, str]:
+    """The run's timing summary as a metadata record: ticks, missed, and each phase's
+    min/median/p99/max in seconds."""
+    summary = result.timing.summary()
+    record = {"ticks": str(summary["ticks"]), "missed": str(summary["missed"]),
+              "stop_reason": result.stop_reason}
+    for phase, stats in summary.items():
+        if isinstance(stats, dict):
+            for name, value in stats.items():
+                record[f"{phase}_{name}_s"] = f"{value:.9g}"
+    return record
 
 
 async def _drive(loop: ControlLoop, duration, on_second, handle_signals: bool) -> RunResult:

@@ -56,6 +56,9 @@ def test_a_signal_stops_cleanly_with_zero_volts_and_a_complete_log(tmp_path, wri
     safety = run.series("/crane/safety")
     assert "stop_requested" in list(safety["event"]) and name in list(safety["detail"])
     assert "settling time x1" in stdout  # the summary of what was run
+    timing = run.metadata["timing"]  # the timing summary printed at the end is logged too
+    assert int(timing["ticks"]) == len(command["t"]) - 1 and timing["stop_reason"] == name
+    assert float(timing["lateness_median_s"]) <= float(timing["lateness_max_s"])
 
 
 SLOW_DRIVE = '''
