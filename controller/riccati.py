@@ -50,3 +50,13 @@ def riccati_lhs(P, K, Q, R, rho: float, nu: float) -> np.ndarray:
 def block_max_eigenvalues(M: np.ndarray) -> list[float]:
     """Largest eigenvalue of each 2x2 diagonal block (subsystem q) of a symmetric 8x8 matrix."""
     return [float(np.linalg.eigvalsh(M[2 * q: 2 * q + 2, 2 * q: 2 * q + 2]).max()) for q in range(4)]
+
+
+# A P solved from (47) as an equality leaves its left side at rounding level (~1e-14), either
+# sign: that is the equality holding, not the inequality failing.
+HOLDS_TOLERANCE = 1e-9
+
+
+def holds(max_eigenvalue: float) -> bool:
+    """Whether (47) holds for a block whose left side has this largest eigenvalue."""
+    return max_eigenvalue <= HOLDS_TOLERANCE

@@ -20,6 +20,9 @@ ENTRY_POINT_GROUP = "crane_hil.drivers"
 
 BUILTIN = {
     "sim": "drivers.sim:SimulatedDriver",
+    "serial": "drivers.daq_serial:DaqSerialDriver",
+    "quanser": "drivers.quanser_hil:QuanserHilDriver",
+    "socketcan": "drivers.can_driver:CanDriver",
 }
 
 

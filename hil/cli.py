@@ -64,6 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true",
                      help="pace the loop in real time (timer or driver, per the config's runtime.pacing)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.add_argument("--interface", help="CAN interface of a bus driver (replaces driver.options.interface)")
+    run.add_argument("--channel", help="CAN channel of a bus driver (replaces driver.options.channel)")
+    run.add_argument("--port", help="serial port or pyserial URL of a board driver (replaces driver.options.port)")
     run.set_defaults(handler=_run)
 
     summary = commands.add_parser("summary", help="metrics of a logged run")
@@ -129,7 +132,7 @@ def _run(args) -> int:
     from hil import runtime
     from hil.summary import format_summary, summarize
 
-    config = load_config(args.config)
+    config = _with_bus_flags(load_config(args.config), args)
     kind = args.controller or config.controller
     _print_riccati(config, kind)
     duration = args.duration or config.duration_s
@@ -164,6 +167,15 @@ def _run(args) -> int:
     if args.log:
         print(f"log: {args.log}", file=sys.stderr)
     return 1 if result.fault else 0
+
+
+def _with_bus_flags(config, args):
+    """The config with --interface, --channel and --port, where given, in place of driver.options'."""
+    flags = {name: getattr(args, name) for name in ("interface", "channel", "port") if getattr(args, name)}
+    if not flags:
+        return config
+    driver = config.driver.model_copy(update={"options": {**config.driver.options, **flags}})
+    return config.model_copy(update={"driver": driver})
 
 
 class _Status:
@@ -242,10 +254,11 @@ def _stderr_logging():
 def _print_riccati(config, kind: str) -> None:
     if kind != "adaptive_fuzzy":
         return
+    from controller.riccati import holds
     from hil.build import riccati_check
 
     eigenvalues = riccati_check(config.adaptive_fuzzy)
-    verdict = ", ".join(f"block {q + 1}: {v:.4g} ({'holds' if v <= 0 else 'violated'})"
+    verdict = ", ".join(f"block {q + 1}: {v:.4g} ({'holds' if holds(v) else 'violated'})"
                         for q, v in enumerate(eigenvalues))
     print(f"P ({config.adaptive_fuzzy.P}): largest eigenvalue of (47)'s left side per block: {verdict}",
           file=sys.stderr)

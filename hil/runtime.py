@@ -17,6 +17,7 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
+from controller.riccati import holds
 from hil import build
 from hil.config import Config, resolved_yaml
 from hil.loop import ControlLoop, RunResult
@@ -50,7 +51,7 @@ def run_metadata(config: Config, controller_kind: str, realtime: bool) -> dict[s
         records["riccati"] = {
             "P": config.adaptive_fuzzy.P,
             "max_eigenvalue_per_block": " ".join(f"{v:.6g}" for v in eigenvalues),
-            "holds_per_block": " ".join(str(v <= 0.0).lower() for v in eigenvalues),
+            "holds_per_block": " ".join(str(holds(v)).lower() for v in eigenvalues),
         }
     return records
 

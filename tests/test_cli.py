@@ -196,6 +196,11 @@ def test_full_runs_settle_as_documented():
 # --- packaging ---------------------------------------------------------------------------------
 
 
+# Imported only by a driver that needs them, and never installable from PyPI: a config error
+# names what is missing when such a driver is selected without it.
+VENDOR_MODULES = {"quanser"}  # Quanser's HIL API (QUARC, Quanser SDK): drivers/quanser_hil.py
+
+
 def _imported_top_level_modules() -> set[str]:
     names = set()
     for package in ("hil", "drivers", "controller"):
@@ -225,7 +230,7 @@ def test_every_imported_distribution_is_installed_by_the_package():
                 brought.add(_name(requirement))
     providers = importlib.metadata.packages_distributions()
     missing = {}
-    for module in _imported_top_level_modules():
+    for module in _imported_top_level_modules() - VENDOR_MODULES:
         dists = {_name(d) for d in providers.get(module, [module])}
         if not dists & brought:
             missing[module] = sorted(dists)

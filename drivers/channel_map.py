@@ -1,0 +1,127 @@
+"""Which board channel carries which signal of the rig, and how output volts scale to the motors.
+
+Shared by every driver for a data-acquisition board (the serial DAQ board, Quanser's own HIL
+cards) and by the board emulator, so that one config's `driver.options` wire them all the same
+way. Encoder counts pass straight through: their scale (counts per revolution, lead-screw
+pitch) is the config's `encoders` section, which the runtime's sensing and the simulated plant
+both read. The options, with the rig's defaults:
+
+    encoder_channels: [0, 1, 2, 3, 4]  # board encoder input of trolley, slew, cable, swings
+    analog_channels: [0, 1]            # board analog output to the trolley and slew amplifiers
+    digital_channels: [0, 1, 2, 3]     # board digital input of trolley_min/max, slew_min/max
+    amplifier_gain: [1.0, 1.0]         # motor volts per output volt (a VoltPAQ at gain 1)
+    output_range_v: [-10.0, 10.0]      # the board's analog output range
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES, DriverOptionError
+
+MOTORS = ("trolley", "slew")  # the Driver's voltages, in this order
+
+
+@dataclass(frozen=True)
+class ChannelMap:
+    encoder_channels: tuple[int, ...] = tuple(range(len(ENCODER_CHANNELS)))
+    analog_channels: tuple[int, ...] = tuple(range(len(MOTORS)))
+    digital_channels: tuple[int, ...] = tuple(range(len(LIMIT_SWITCHES)))
+    amplifier_gain: tuple[float, ...] = (1.0, 1.0)
+    output_range_v: tuple[float, float] = (-10.0, 10.0)
+
+    OPTIONS = ("encoder_channels", "analog_channels", "digital_channels", "amplifier_gain",
+               "output_range_v")
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> ChannelMap:
+        """The map given by the keys of OPTIONS in `options` (others are left to the caller)."""
+        given = {name: options[name] for name in cls.OPTIONS if name in options}
+        defaults = cls()
+        channel_map = cls(
+            encoder_channels=_channels(given, "encoder_channels", ENCODER_CHANNELS,
+                                       defaults.encoder_channels),
+            analog_channels=_channels(given, "analog_channels", MOTORS, defaults.analog_channels),
+            digital_channels=_channels(given, "digital_channels", LIMIT_SWITCHES,
+                                       defaults.digital_channels),
+            amplifier_gain=_numbers(given, "amplifier_gain", len(MOTORS), defaults.amplifier_gain),
+            output_range_v=_numbers(given, "output_range_v", 2, defaults.output_range_v),
+        )
+        if not all(gain > 0 for gain in channel_map.amplifier_gain):
+            raise DriverOptionError(f"amplifier_gain must be positive, not "
+                                    f"{list(channel_map.amplifier_gain)}")
+        low, high = channel_map.output_range_v
+        if not low < 0.0 < high:
+            raise DriverOptionError(f"output_range_v must be [min, max] with min < 0 < max, "
+                                    f"not {[low, high]}")
+        return channel_map
+
+    def check_board(self, encoders: int, analog_outputs: int, digital_inputs: int) -> None:
+        """DriverOptionError unless every mapped channel exists on a board with these counts."""
+        for name, count in (("encoder_channels", encoders), ("analog_channels", analog_outputs),
+                            ("digital_channels", digital_inputs)):
+            beyond = [c for c in getattr(self, name) if c >= count]
+            if beyond:
+                raise DriverOptionError(f"{name}: the board has channels 0..{count - 1}, "
+                                        f"not {beyond}")
+
+    # Host side: board readings in, motor voltages out.
+
+    def output_volts(self, motor_voltages: Sequence[float]) -> list[float]:
+        """What to write to `analog_channels` for [trolley, slew] motor volts: divided by the
+        amplifier gain and clipped to the output range (a board would saturate anyway; here the
+        value sent is the value output)."""
+        low, high = self.output_range_v
+        return [min(max(volts / gain, low), high)
+                for volts, gain in zip(motor_voltages, self.amplifier_gain)]
+
+    def counts(self, counts_by_channel: Sequence[int]) -> tuple[int, ...]:
+        """ENCODER_CHANNELS-ordered counts from a reading indexed by board channel."""
+        return tuple([counts_by_channel[c] for c in self.encoder_channels])
+
+    def limit_switches(self, digital_by_channel: Sequence[bool]) -> tuple[bool, ...]:
+        """LIMIT_SWITCHES-ordered states from a reading indexed by board channel."""
+        return tuple([bool(digital_by_channel[c]) for c in self.digital_channels])
+
+    # Board side (the emulator): the rig's signals onto the board's channels.
+
+    def board_counts(self, counts: Sequence[int], channel_count: int) -> list[int]:
+        """Counts indexed by board channel from ENCODER_CHANNELS-ordered counts (0 unwired)."""
+        by_channel = [0] * channel_count
+        for value, channel in zip(counts, self.encoder_channels):
+            by_channel[channel] = value
+        return by_channel
+
+    def board_digital(self, switches: Sequence[bool], channel_count: int) -> list[bool]:
+        """Digital inputs indexed by board channel from LIMIT_SWITCHES-ordered states."""
+        by_channel = [False] * channel_count
+        for pressed, channel in zip(switches, self.digital_channels):
+            by_channel[channel] = bool(pressed)
+        return by_channel
+
+    def motor_voltages(self, volts_by_channel: Sequence[float]) -> tuple[float, float]:
+        """[trolley, slew] motor volts from the analog outputs indexed by board channel."""
+        trolley, slew = (volts_by_channel[c] * gain
+                         for c, gain in zip(self.analog_channels, self.amplifier_gain))
+        return trolley, slew
+
+
+def _channels(given: dict, name: str, signals: Sequence[str], default: tuple[int, ...]) -> tuple[int, ...]:
+    value = given.get(name, default)
+    if (not isinstance(value, (list, tuple)) or len(value) != len(signals)
+            or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in value)):
+        raise DriverOptionError(f"{name} must be {len(signals)} channel numbers (>= 0), one per "
+                                f"{', '.join(signals)}; not {value!r}")
+    if len(set(value)) != len(value):
+        raise DriverOptionError(f"{name} names a channel twice: {list(value)}")
+    return tuple(value)
+
+
+def _numbers(given: dict, name: str, length: int, default: tuple[float, ...]) -> tuple[float, ...]:
+    value = given.get(name, default)
+    if (not isinstance(value, (list, tuple)) or len(value) != length
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       for v in value)):
+        raise DriverOptionError(f"{name} must be {length} finite numbers, not {value!r}")
+    return tuple(float(v) for v in value)

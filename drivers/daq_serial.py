@@ -1,0 +1,435 @@
+"""The DAQ board on a serial link: Quanser's HIL API in shape, docs/daq-protocol.md on the wire.
+
+`HilCard` is the board, with the calls a Quanser user knows (open, close, read_encoder,
+write_analog, read_digital, set_encoder_counts, the watchdog_* calls), plus `read_write`, one
+round trip per control cycle, and the hardware-clocked sampling mode (`start_sampling`, then
+`read_sample` for each new sample). Every call is one request and its reply; replies are
+matched to requests by sequence number. A reply that does not come within the timeout, or an
+ERROR saying the request arrived damaged, is counted and the request sent again; after
+`max_consecutive_failures` failures in a row the card raises DriverError, which takes the
+runtime's fault path. Frames that fail the checks (COBS, length, CRC, unknown code) are
+counted in `errors` and skipped: the decoder is back in step at the next delimiter.
+
+`DaqSerialDriver` runs the rig through a HilCard, with the channel map of drivers/channel_map.py:
+
+- configure: sampling stopped and the watchdog cleared (whatever a previous run left), 0 V on
+  every output, and 0 V as every output's watchdog expiration state;
+- activate: the watchdog started with `watchdog_s`, and in "driver" pacing the board's sample
+  clock at the control period;
+- "timer" pacing: write() is one READ_WRITE, which applies the voltages and latches the inputs
+  that the next read() returns, so a tick costs one round trip and a voltage reaches the
+  amplifiers as soon as it is written;
+- "driver" pacing: read() waits for the board's next SAMPLE (the loop runs at the board's rate)
+  and write() is a WRITE_ANALOG, applied at the board's next tick;
+- an expired watchdog (a refused write, or the flag in a sample) is DriverError; the board then
+  holds its outputs at 0 V and refuses writes until cleared, which the next configure does.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections import Counter
+from typing import Sequence
+
+import numpy as np
+import serial
+
+from drivers.base import Driver, DriverContext, DriverError, DriverOptionError, Measurement
+from drivers.channel_map import MOTORS, ChannelMap
+from drivers.daq_protocol import (
+    ANALOG_CHANNELS, DELIMITER, DIGITAL_CHANNELS, ENCODER_CHANNELS, ChannelValues, Command,
+    DecodedFrame, ErrorCode, FrameDecoder, Response, Sample, SamplingPeriod, Status,
+    WatchdogTimeout, encode_frame,
+)
+from drivers.serial_link import DEFAULT_BAUDRATE, SerialLink, baudrate_option, open_port
+
+log = logging.getLogger("crane_hil.daq_serial")
+
+# ERROR codes meaning the request was damaged on the way to the board: worth sending again.
+_DAMAGED_IN_TRANSIT = {ErrorCode.BAD_CRC, ErrorCode.BAD_LENGTH, ErrorCode.UNKNOWN_COMMAND}
+
+
+class BoardRefusal(DriverError):
+    """The board answered ERROR: the command had no effect."""
+
+    def __init__(self, command: Command | None, error: int, message: str | None = None):
+        super().__init__(message or f"the board refused {command.name}: {_error_name(error)}")
+        self.command = command
+        self.error = error
+
+
+class WatchdogExpired(BoardRefusal):
+    """The board is in the protected state: its watchdog expired and has not been cleared."""
+
+    def __init__(self, command: Command | None = None):
+        refused = f" ({command.name} refused)" if command is not None else ""
+        super().__init__(command, ErrorCode.WATCHDOG_EXPIRED,
+                         "board watchdog expired: the board set its outputs to their expiration "
+                         "state (0 V) and refuses writes until the watchdog is cleared" + refused)
+
+
+class HilCard:
+    """A DAQ board on a serial port or pyserial URL; one request at a time."""
+
+    def __init__(self, port: str, baudrate: int = DEFAULT_BAUDRATE, timeout_s: float = 0.01,
+                 max_consecutive_failures: int = 3):
+        self.port = port
+        self.baudrate = baudrate
+        self.timeout_s = timeout_s
+        self.max_consecutive_failures = max_consecutive_failures
+        self.requests = 0  # attempts sent, retries included
+        self.timeouts = 0  # requests unanswered within timeout_s, SAMPLEs overdue by it
+        self.refusals: Counter[str] = Counter()  # ERROR replies, by error name
+        self.dropped_frames = 0  # valid frames answering nothing pending: late replies, old streams
+        self._decoder = FrameDecoder(Response)
+        self._link: SerialLink | None = None
+        self._lost: Exception | None = None  # why the port failed
+        self._failures = 0  # in a row
+        self._seq = 0
+        self._expected: tuple[int, Response] | None = None  # seq and code of the awaited reply
+        self._reply: asyncio.Future | None = None
+        self._stream_seq: int | None = None  # sequence number of the sampling stream
+        self._sample_timeout_s = 0.0
+        self._newest_sample: Sample | None = None  # arrived and not read yet
+        self._sample_arrival: asyncio.Future | None = None
+
+    @property
+    def errors(self) -> dict[str, int]:
+        """Frames from the board that failed the checks, by kind: cobs, oversize, length, crc,
+        unknown_command, channel."""
+        return self._decoder.errors
+
+    @property
+    def is_open(self) -> bool:
+        return self._link is not None
+
+    def stats(self) -> str:
+        errors = {kind: n for kind, n in self.errors.items() if n}
+        return (f"{self.requests} requests, {self.timeouts} timeouts, frame errors "
+                f"{errors or 'none'}, refusals {dict(self.refusals) or 'none'}, "
+                f"{self.dropped_frames} dropped frames")
+
+    async def open(self) -> None:
+        try:
+            port = open_port(self.port, self.baudrate)
+        except (OSError, ValueError, serial.SerialException) as error:
+            raise DriverError(f"cannot open the board's port {self.port}: {error}") from None
+        self._link = SerialLink(port)
+        self._link.start(self._on_bytes, self._on_lost)
+        self._send(DELIMITER)  # ends whatever partial frame the board's receiver holds
+
+    async def close(self) -> None:
+        """Close the port; safe to call more than once."""
+        if self._link is not None:
+            link, self._link = self._link, None
+            await link.close()
+
+    # --- the HIL calls ------------------------------------------------------------------------
+    # Channels may come in any order; values come back in the order asked for.
+
+    async def read_encoder(self, channels: Sequence[int]) -> tuple[int, ...]:
+        reply = await self._request(Command.READ_ENCODER, tuple(sorted(channels)))
+        return _in_order(reply.payload, channels)
+
+    async def write_analog(self, channels: Sequence[int], volts: Sequence[float]) -> None:
+        await self._request(Command.WRITE_ANALOG, _ascending(channels, volts))
+
+    async def read_digital(self, channels: Sequence[int]) -> tuple[bool, ...]:
+        reply = await self._request(Command.READ_DIGITAL, tuple(sorted(channels)))
+        return _in_order(reply.payload, channels)
+
+    async def set_encoder_counts(self, channels: Sequence[int], counts: Sequence[int]) -> None:
+        await self._request(Command.SET_ENCODER_COUNTS, _ascending(channels, counts))
+
+    async def read_write(self, channels: Sequence[int], volts: Sequence[float]) -> Sample:
+        """Write the analog outputs, then read every input: one round trip (no channels: a
+        pure read). In sampling mode the outputs wait for the board's next tick."""
+        return (await self._request(Command.READ_WRITE, _ascending(channels, volts))).payload
+
+    async def watchdog_set_analog_expiration_state(self, channels: Sequence[int],
+                                                   volts: Sequence[float]) -> None:
+        await self._request(Command.WATCHDOG_SET_EXPIRATION_STATE, _ascending(channels, volts))
+
+    async def watchdog_start(self, timeout_s: float) -> None:
+        await self._request(Command.WATCHDOG_START, WatchdogTimeout(timeout_s))
+
+    async def watchdog_reload(self) -> bool:
+        """True if reloaded, False if the watchdog had expired already (as HIL.watchdog_reload)."""
+        try:
+            await self._request(Command.WATCHDOG_RELOAD)
+        except WatchdogExpired:
+            return False
+        return True
+
+    async def watchdog_is_expired(self) -> bool:
+        return (await self._request(Command.WATCHDOG_IS_EXPIRED)).payload.expired
+
+    async def watchdog_clear(self) -> None:
+        """Leave the protected state and stop the watchdog."""
+        await self._request(Command.WATCHDOG_CLEAR)
+
+    async def start_sampling(self, period_s: float) -> None:
+        """The board samples every period_s on its own clock; `read_sample` returns each sample."""
+        self._newest_sample = None
+        await self._request(Command.START_SAMPLING, SamplingPeriod(round(period_s * 1e6)))
+        self._sample_timeout_s = period_s + self.timeout_s
+
+    async def stop_sampling(self) -> None:
+        await self._request(Command.STOP_SAMPLING)
+        self._stream_seq = None
+        self._newest_sample = None
+
+    async def read_sample(self) -> Sample:
+        """The newest sample of the stream, waiting for the next one if it was read already
+        (samples that arrived since the previous call are skipped: the newest is what counts)."""
+        if self._stream_seq is None:
+            raise RuntimeError("read_sample before start_sampling")
+        while self._newest_sample is None:
+            self._check_link()
+            self._sample_arrival = asyncio.get_running_loop().create_future()
+            try:
+                arrived = await _result_within(self._sample_arrival, self._sample_timeout_s)
+            finally:
+                self._sample_arrival = None
+            if not arrived:
+                self.timeouts += 1
+                self._failed(f"no SAMPLE within {self._sample_timeout_s:.6g} s")
+        sample, self._newest_sample = self._newest_sample, None
+        self._failures = 0
+        return sample
+
+    # --- requests and replies -----------------------------------------------------------------
+
+    async def _request(self, command: Command, payload=None) -> DecodedFrame:
+        """Send `command` until its reply comes, or raise (a refusal, too many failures)."""
+        while True:
+            self._check_link()
+            seq, self._seq = self._seq, (self._seq + 1) % 256
+            self._expected = (seq, command.reply)
+            self._reply = asyncio.get_running_loop().create_future()
+            self.requests += 1
+            try:
+                self._send(encode_frame(command, seq, payload))
+                reply = await _result_within(self._reply, self.timeout_s)
+            finally:
+                self._expected = self._reply = None
+            if reply is None:
+                self.timeouts += 1
+                self._failed(f"no reply to {command.name} within {self.timeout_s:.6g} s")
+            elif reply.code == Response.ERROR:
+                error = reply.payload.error
+                self.refusals[_error_name(error)] += 1
+                if error in _DAMAGED_IN_TRANSIT:
+                    self._failed(f"{command.name} reached the board damaged ({_error_name(error)})")
+                    continue
+                self._failures = 0  # the link works: the board understood and said no
+                if error == ErrorCode.WATCHDOG_EXPIRED:
+                    raise WatchdogExpired(command)
+                raise BoardRefusal(command, error)
+            else:
+                self._failures = 0
+                return reply
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self._link.write(data)
+        except (OSError, serial.SerialException) as error:
+            raise DriverError(f"writing to the board's port {self.port} failed: {error}") from None
+
+    def _failed(self, what: str) -> None:
+        """One more failure in a row; DriverError when that makes too many."""
+        self._failures += 1
+        if self._failures >= self.max_consecutive_failures:
+            raise DriverError(f"serial board on {self.port}: {self._failures} failures in a row, "
+                              f"the last: {what} ({self.stats()})")
+        log.warning("serial board: %s; trying again", what)
+
+    def _check_link(self) -> None:
+        if self._link is None:
+            raise DriverError(f"the board's port {self.port} is not open")
+        if self._lost is not None:
+            raise DriverError(f"the board's port {self.port} failed: {self._lost}")
+
+    def _on_bytes(self, data: bytes) -> None:
+        for frame in self._decoder.feed(data):
+            self._on_frame(frame)
+
+    def _on_frame(self, frame: DecodedFrame) -> None:
+        if frame.code == Response.SAMPLE:
+            if frame.seq != self._stream_seq:
+                self.dropped_frames += 1  # a stream stopped or restarted since
+                return
+            self._newest_sample = frame.payload
+            _resolve(self._sample_arrival, True)
+            return
+        expected = self._expected
+        if (expected is None or self._reply.done() or frame.seq != expected[0]
+                or frame.code not in (expected[1], Response.ERROR)):
+            self.dropped_frames += 1  # a reply to a request given up on
+            return
+        if frame.code == Response.START_SAMPLING:
+            self._stream_seq = frame.seq  # the stream's samples may follow in this same chunk
+        _resolve(self._reply, frame)
+
+    def _on_lost(self, error: Exception) -> None:
+        self._lost = error
+        for waiter in (self._reply, self._sample_arrival):
+            if waiter is not None and not waiter.done():
+                waiter.set_exception(DriverError(f"the board's port {self.port} failed: {error}"))
+
+
+async def _result_within(future: asyncio.Future, timeout_s: float):
+    """The future's result, or None if it has none after timeout_s.
+
+    The timer resolves the future itself (with None) rather than cancelling the wait, so when a
+    reply and the timeout come at the same moment, exactly one of them is what the caller gets
+    (a reply that lost the race is counted as dropped).
+    """
+    timer = asyncio.get_running_loop().call_later(timeout_s, _resolve, future, None)
+    try:
+        return await future
+    finally:
+        timer.cancel()
+
+
+def _resolve(future: asyncio.Future | None, value) -> None:
+    if future is not None and not future.done():
+        future.set_result(value)
+
+
+def _ascending(channels: Sequence[int], values: Sequence) -> ChannelValues:
+    """Channels and their values in ascending channel order, as the wire carries them."""
+    pairs = sorted(zip(channels, values, strict=True))
+    return ChannelValues(tuple(c for c, _ in pairs), tuple(v for _, v in pairs))
+
+
+def _in_order(reply: ChannelValues, channels: Sequence[int]) -> tuple:
+    by_channel = dict(zip(reply.channels, reply.values))
+    return tuple(by_channel[c] for c in channels)
+
+
+def _seconds(name: str, value) -> float:
+    if not (isinstance(value, (int, float)) and 0.0 < value < math.inf):
+        raise DriverOptionError(f"{name} must be a positive number of seconds, not {value!r}")
+    return float(value)
+
+
+def _error_name(error: int) -> str:
+    try:
+        return ErrorCode(error).name
+    except ValueError:
+        return f"error {error}"
+
+
+class DaqSerialDriver(Driver):
+    """The rig through a HilCard; see the module docstring for what each call does."""
+
+    pacing_modes = ("timer", "driver")
+
+    def __init__(self, context: DriverContext, **options):
+        channels = ChannelMap.from_options(options)
+        baudrate = baudrate_option(options)
+        for name in (*ChannelMap.OPTIONS, "baudrate"):
+            options.pop(name, None)
+        port = options.pop("port", None)
+        timeout_s = options.pop("timeout_s", 0.01)
+        failures = options.pop("max_consecutive_failures", 3)
+        watchdog_s = options.pop("watchdog_s", 0.1)
+        super().__init__(context, **options)
+        if not context.realtime:
+            raise DriverOptionError("the serial board runs in real time: run with --realtime")
+        if not (isinstance(port, str) and port):
+            raise DriverOptionError("port: the board's serial device or pyserial URL (e.g. "
+                                    "/dev/ttyUSB0, socket://host:port), or crane-hil run --port")
+        if not (isinstance(failures, int) and failures >= 1):
+            raise DriverOptionError(f"max_consecutive_failures must be a whole number >= 1, "
+                                    f"not {failures!r}")
+        channels.check_board(len(ENCODER_CHANNELS), len(ANALOG_CHANNELS), len(DIGITAL_CHANNELS))
+        self.channels = channels
+        self.watchdog_s = _seconds("watchdog_s", watchdog_s)
+        self.card = HilCard(port, baudrate, _seconds("timeout_s", timeout_s), failures)
+        self._hardware_clocked = context.pacing == "driver"
+        self._watchdog_expired = False
+        self._latched: Sample | None = None  # timer pacing: the sample the last write latched
+        self._last_timestamp_us: int | None = None
+        self._elapsed_us = 0  # board time since the first sample after activate
+
+    async def open(self) -> None:
+        await self.card.open()
+
+    async def configure(self) -> None:
+        """Start afresh whatever a previous run left (a sample stream, an expired watchdog),
+        as Quanser's HIL Initialize does, with 0 V out and 0 V as the expiration state."""
+        card = self.card
+        every_output = tuple(range(len(ANALOG_CHANNELS)))
+        zeros = (0.0,) * len(every_output)
+        await card.stop_sampling()
+        await card.watchdog_clear()
+        await card.write_analog(every_output, zeros)
+        await card.watchdog_set_analog_expiration_state(every_output, zeros)
+        self._watchdog_expired = False
+
+    async def activate(self) -> None:
+        self._last_timestamp_us = None
+        await self.card.watchdog_start(self.watchdog_s)
+        if self._hardware_clocked:
+            await self.card.start_sampling(self.context.period_s)
+        else:
+            self._latched = await self.card.read_write((), ())  # what the first read returns
+
+    async def read(self) -> Measurement:
+        sample = await self.card.read_sample() if self._hardware_clocked else self._latched
+        if sample.status & Status.WATCHDOG_EXPIRED:
+            self._watchdog_expired = True
+            raise WatchdogExpired()
+        if self._last_timestamp_us is not None:
+            self._elapsed_us += (sample.timestamp_us - self._last_timestamp_us) % 2**32
+        self._last_timestamp_us = sample.timestamp_us
+        return Measurement(self._elapsed_us * 1e-6, self.channels.counts(sample.counts),
+                           self.channels.limit_switches(sample.digital))
+
+    async def write(self, voltages: np.ndarray) -> None:
+        motor = voltages.tolist()
+        if not all(map(math.isfinite, motor)):
+            raise DriverError(f"refusing to send non-finite voltages {motor}")
+        if self._watchdog_expired and not any(motor):
+            return  # the outputs are at the expiration state, 0 V; the board would refuse
+        volts = self.channels.output_volts(motor)
+        try:
+            if self._hardware_clocked:
+                await self.card.write_analog(self.channels.analog_channels, volts)
+            else:
+                self._latched = await self.card.read_write(self.channels.analog_channels, volts)
+        except WatchdogExpired:
+            self._watchdog_expired = True
+            raise
+
+    async def deactivate(self) -> None:
+        """0 V, sampling stopped, the watchdog stopped; after an expiry the board stays in its
+        protected state (0 V, writes refused) for whoever looks at it next."""
+        await self._write_zero()
+        if self._hardware_clocked:
+            await self.card.stop_sampling()
+        if not self._watchdog_expired:
+            await self.card.watchdog_clear()  # the protocol's way to stop the watchdog
+
+    async def safe_state(self) -> None:
+        try:
+            await self._write_zero()
+        except Exception as error:  # must not raise; the board's watchdog zeroes them anyway
+            log.warning("could not write 0 V to the board (its watchdog will, within %g s): %s",
+                        self.watchdog_s, error)
+
+    async def close(self) -> None:
+        if self.card.is_open:
+            log.info("serial board on %s: %s", self.card.port, self.card.stats())
+        await self.card.close()
+
+    async def _write_zero(self) -> None:
+        if self._watchdog_expired:
+            return  # at the expiration state, 0 V, already
+        try:
+            await self.card.write_analog(self.channels.analog_channels, (0.0,) * len(MOTORS))
+        except WatchdogExpired:
+            self._watchdog_expired = True

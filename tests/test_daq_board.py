@@ -1,0 +1,329 @@
+"""The DAQ board emulator: every call of the serial HilCard against it over a real pseudo-terminal
+(the emulator in this process on the master end, the card on the slave end), bad frames sent to
+the board, and `crane-hil emulate-board` as a subprocess. No assertion depends on how fast this
+machine is: waits are for events, with generous limits only against hangs."""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO
+from drivers.channel_map import ChannelMap
+from drivers.daq_board_emulator import BoardEmulator, PseudoTerminal
+from drivers.daq_protocol import (
+    Command, ErrorCode, Status, cobs_decode, cobs_encode, crc16, encode_frame,
+)
+from drivers.daq_serial import BoardRefusal, HilCard, WatchdogExpired
+from drivers.plant import Wave
+from drivers.serial_link import SerialLink
+from hil import build
+from hil.config import load_config
+from hil.mcap_log import read_run
+
+SERIAL_YAML = REPO / "configs" / "serial.yaml"
+HANG_GUARD_S = 60  # only so that a broken test fails instead of hanging
+
+
+@pytest.fixture(scope="session")
+def serial_config():
+    return load_config(SERIAL_YAML)
+
+
+def static_plant(config, initial_state=(0.6, 0, 0, 0, -2.3, 0, 0, 0)):
+    """The config's crane with no disturbances or delayed terms: at 0 V it stays where it is
+    (here past the trolley_max and slew_min switches), so its counts can be compared exactly."""
+    still = (Wave(),) * 4
+    return dataclasses.replace(build.plant_config(config), delay_gains=still, disturbances=still,
+                               initial_state=initial_state)
+
+
+@asynccontextmanager
+async def board_on_pty(config, plant=None, options=None, tap=None):
+    """The board emulator in this process on a new pty; yields (board, pty). `tap`, if given,
+    sees every byte the board receives."""
+    options = {**config.driver.options, **(options or {})}
+    pty = PseudoTerminal()
+    link = SerialLink(pty)
+    board = BoardEmulator(plant or build.plant_config(config), config.control_period_s,
+                          ChannelMap.from_options(options), options["baudrate"], send=link.write)
+
+    def receive(data: bytes) -> None:
+        if tap is not None:
+            tap(data)
+        board.receive(data)
+
+    lost = []
+    link.start(receive, lost.append)
+    try:
+        yield board, pty
+    finally:
+        board.power_off()
+        await link.close()
+    assert not lost, lost
+
+
+@asynccontextmanager
+async def open_card(path, **settings):
+    card = HilCard(path, **{"timeout_s": 5.0, **settings})
+    await card.open()
+    try:
+        yield card
+    finally:
+        await card.close()
+
+
+def run(coroutine):
+    async def guarded():
+        return await asyncio.wait_for(coroutine, HANG_GUARD_S)
+
+    return asyncio.run(guarded())
+
+
+def framed(content: bytes) -> bytes:
+    """`content` with a correct CRC, COBS and delimiter: to build frames the encoder refuses."""
+    return cobs_encode(content + crc16(content).to_bytes(2, "big")) + b"\x00"
+
+
+def with_bad_crc(wire: bytes) -> bytes:
+    content = cobs_decode(wire[:-1])
+    return cobs_encode(content[:-1] + bytes([content[-1] ^ 0x01])) + b"\x00"
+
+
+async def until(condition, poll_s=0.005):
+    while not await condition():
+        await asyncio.sleep(poll_s)
+
+
+# --- every call of the card -------------------------------------------------------------------
+
+def test_encoders_and_digital_inputs_read_the_plant(serial_config):
+    async def scenario():
+        async with board_on_pty(serial_config, static_plant(serial_config)) as (board, pty), \
+                open_card(pty.path) as card:
+            counts = board.crane.encoder_counts()
+            assert counts == (12000, -2999, 9000, 0, 0)
+            assert await card.read_encoder([4, 0, 2]) == (counts[4], counts[0], counts[2])
+            assert await card.read_digital([0, 1, 2, 3]) == (False, True, True, False)
+            assert await card.read_digital([2]) == (True,)
+            await card.set_encoder_counts([2, 0], [-5, 2**31 - 1])
+            assert await card.read_encoder([0, 1, 2]) == (2**31 - 1, counts[1], -5)
+            sample = await card.read_write([], [])  # a pure read
+            assert sample.counts == (2**31 - 1, counts[1], -5, 0, 0)
+            assert sample.digital == (False, True, True, False)
+            assert sample.status == Status(0)
+            later = await card.read_write([], [])
+            assert later.sample_count == sample.sample_count + 1
+            assert later.timestamp_us >= sample.timestamp_us
+
+    run(scenario())
+
+
+def test_analog_outputs_drive_the_plant_saturated_at_the_output_range(serial_config):
+    async def scenario():
+        async with board_on_pty(serial_config, static_plant(serial_config),
+                                options={"amplifier_gain": [2.0, 3.0]}) as (board, pty), \
+                open_card(pty.path) as card:
+            await card.write_analog([1, 0], [-2.5, 1.5])
+            assert board.outputs == [1.5, -2.5, 0.0]
+            assert board.crane.voltages == [3.0, -7.5]  # times the amplifier gains
+            await card.read_write([0, 2], [25.0, -1.0])  # beyond +-10 V: the board saturates
+            assert board.outputs == [10.0, -2.5, -1.0]
+            assert board.requested == [25.0, -2.5, -1.0]
+            with pytest.raises(BoardRefusal) as refused:
+                await card.write_analog([0], [float("nan")])
+            assert refused.value.error == ErrorCode.BAD_VALUE
+            assert board.outputs == [10.0, -2.5, -1.0]  # a refused command changes nothing
+
+    run(scenario())
+
+
+def test_the_watchdog_expires_zeroes_the_outputs_and_protects_until_cleared(serial_config):
+    async def scenario():
+        async with board_on_pty(serial_config) as (board, pty), open_card(pty.path) as card:
+            expiration = [1.0, -2.0, 0.5]  # not 0 V, so that the test can see them applied
+            await card.watchdog_set_analog_expiration_state([0, 1, 2], expiration)
+            assert await card.watchdog_reload()  # stopped: a reload does nothing
+            await card.write_analog([0, 1], [3.0, 3.0])
+            await card.watchdog_start(0.05)
+            assert not await card.watchdog_is_expired()
+            assert await card.watchdog_reload()
+            await until(card.watchdog_is_expired)  # nobody writes: it expires
+            assert board.outputs == expiration
+            for refused in (card.write_analog([0], [0.0]), card.read_write([], []),
+                            card.watchdog_start(1.0)):
+                with pytest.raises(WatchdogExpired, match="board watchdog expired"):
+                    await refused
+            assert not await card.watchdog_reload()
+            assert board.outputs == expiration  # the refused writes changed nothing
+            # Reads and the expiration state still work in the protected state.
+            assert len(await card.read_encoder([0, 1])) == 2
+            await card.watchdog_set_analog_expiration_state([2], [0.0])
+            await card.watchdog_clear()
+            assert not await card.watchdog_is_expired()
+            assert board.outputs == expiration  # until the next write
+            await card.write_analog([0, 1, 2], [0.0, 0.0, 0.0])
+            assert board.outputs == [0.0, 0.0, 0.0]
+            assert card.timeouts == 0 and sum(card.errors.values()) == 0
+
+    run(scenario())
+
+
+def test_sampling_sends_a_sample_each_period_and_applies_writes_at_the_next_tick(serial_config):
+    async def scenario():
+        async with board_on_pty(serial_config) as (board, pty), open_card(pty.path) as card:
+            with pytest.raises(BoardRefusal) as refused:  # faster than 921600 baud can carry
+                await card.start_sampling(100e-6)
+            assert refused.value.error == ErrorCode.BAD_VALUE
+            await card.start_sampling(0.002)
+            samples = [await card.read_sample() for _ in range(5)]
+            assert all(s.status & Status.SAMPLING for s in samples)
+            assert all(b.sample_count > a.sample_count for a, b in zip(samples, samples[1:]))
+            await card.write_analog([0, 1], [1.0, -1.0])
+            await card.read_sample()  # perhaps latched before the write
+            await card.read_sample()  # a tick after the write: it applied the outputs
+            assert board.outputs == [1.0, -1.0, 0.0]
+            await card.write_analog([0], [2.0])
+            await card.stop_sampling()  # applies what waited for a tick
+            assert board.outputs == [2.0, -1.0, 0.0]
+            assert not board.sampling
+            assert not (await card.read_write([], [])).status & Status.SAMPLING
+
+    run(scenario())
+
+
+# --- bad frames to the board -------------------------------------------------------------------
+
+def test_bad_frames_to_the_board_are_answered_with_error_counted_and_skipped(serial_config):
+    async def scenario():
+        async with board_on_pty(serial_config, static_plant(serial_config)) as (board, pty), \
+                open_card(pty.path) as card:
+            await card.watchdog_clear()  # the board is up and in step
+            # A second writer on the host's end: these reach the board ahead of the card's request.
+            host = os.open(pty.path, os.O_RDWR | os.O_NOCTTY)
+            try:
+                os.write(host, with_bad_crc(encode_frame(Command.READ_ENCODER, 200, (0,))))
+                os.write(host, framed(bytes([Command.WATCHDOG_START, 201])))  # no timeout: length
+                os.write(host, framed(bytes([0x7E, 202])))  # no such command
+                os.write(host, framed(bytes([Command.READ_DIGITAL, 203, 0b10000])))  # no input 4
+                os.write(host, b"\x05\x11\x22\x00")  # not COBS: nothing to answer
+                assert await card.read_encoder([0]) == (12000,)
+            finally:
+                os.close(host)
+            assert {kind: n for kind, n in board.errors.items() if n} == {
+                "crc": 1, "length": 1, "unknown_command": 1, "channel": 1, "cobs": 1}
+            # The ERRORs answered requests the card never made: it dropped them.
+            assert card.dropped_frames == 4 and card.timeouts == 0 and not card.refusals
+
+    run(scenario())
+
+
+# --- crane-hil emulate-board --------------------------------------------------------------------
+
+class Lines:
+    """A subprocess's text stream read by a thread (so the pipe never fills), line by line."""
+
+    def __init__(self, stream):
+        self.lines: list[str] = []
+        self._changed = threading.Condition()
+        self._ended = False
+        threading.Thread(target=self._read, args=(stream,), daemon=True).start()
+
+    def _read(self, stream):
+        for line in stream:
+            with self._changed:
+                self.lines.append(line)
+                self._changed.notify_all()
+        with self._changed:
+            self._ended = True
+            self._changed.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float = 120) -> str:
+        """The first line containing `text`, waiting for it."""
+        with self._changed:
+            self._changed.wait_for(lambda: self._ended or any(text in line for line in self.lines),
+                                   timeout_s)
+            found = [line for line in self.lines if text in line]
+        if not found:
+            pytest.fail(f"no line with {text!r}; got:\n{''.join(self.lines)}")
+        return found[0]
+
+    @property
+    def text(self) -> str:
+        with self._changed:
+            return "".join(self.lines)
+
+
+def serial_test_config(tmp_path: Path, pacing: str = "timer", **options) -> Path:
+    """configs/serial.yaml with the given pacing, made to ride out this VM's pauses.
+
+    The host pauses this VM for up to ~190 ms at times. A 50 ms gap limit, a 10 ms reply timeout
+    and a 0.1 s board watchdog (the rig's values, in configs/serial.yaml) would each turn such a
+    pause into a fault, so the tests run with generous ones.
+    """
+    path = tmp_path / f"serial-{pacing}.yaml"
+    path.write_text(yaml.safe_dump({
+        "extends": str(SERIAL_YAML),
+        "runtime": {"pacing": pacing, "gap_limit_s": 5.0},
+        "driver": {"options": {"timeout_s": 0.25, "watchdog_s": 0.5, **options}},
+    }))
+    return path
+
+
+def start_board(config: Path, *extra):
+    """`crane-hil emulate-board CONFIG --pty`; returns (process, the pty's path, its stderr)."""
+    process = subprocess.Popen([sys.executable, "-m", "hil.cli", "emulate-board", str(config),
+                                "--pty", *map(str, extra)],
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stderr = Lines(process.stderr)
+    line = process.stdout.readline()
+    if not line.startswith("board emulator on /dev/"):
+        process.kill()
+        pytest.fail(f"unexpected first line {line!r}; stderr:\n{stderr.text}")
+    return process, line.split()[-1], stderr
+
+
+def stop(process, signum=signal.SIGINT) -> int:
+    process.send_signal(signum)
+    return process.wait(timeout=HANG_GUARD_S)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_emulate_board_serves_a_pty_until_a_signal_and_zeroes_its_outputs(tmp_path, signum):
+    truth = tmp_path / "truth.mcap"
+    process, path, stderr = start_board(serial_test_config(tmp_path), "--log", truth)
+
+    async def talk():
+        async with open_card(path) as card:
+            await card.write_analog([0, 1], [2.0, -1.0])
+            return await card.read_write([], [])
+
+    sample = run(talk())
+    assert sample.counts[2] == 9000  # the cable: L = 0.45 m at 20000 counts/m
+    assert stop(process, signum) == 0, stderr.text
+    assert "Traceback" not in stderr.text and "host connected" in stderr.text
+    command = read_run(truth).series("/crane/command")
+    assert np.abs(command["u_applied"]).max() == 2.0
+    np.testing.assert_array_equal(command["u_applied"][-1], [0.0, 0.0])
+    assert "/plant/truth" in read_run(truth).topics
+
+
+def test_emulate_board_stops_after_its_duration_and_refuses_bad_options(tmp_path):
+    process, _, stderr = start_board(serial_test_config(tmp_path), "--duration", "0.5")
+    assert process.wait(timeout=HANG_GUARD_S) == 0, stderr.text
+    bad = serial_test_config(tmp_path, analog_channels=[0, 3])
+    result = subprocess.run([sys.executable, "-m", "hil.cli", "emulate-board", str(bad), "--pty"],
+                            cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert result.returncode == 2
+    assert "analog_channels" in result.stderr and "Traceback" not in result.stderr
+
