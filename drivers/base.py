@@ -57,6 +57,8 @@ class Driver(abc.ABC):
 
     #: Pacing modes this driver supports ("timer" and/or "driver").
     pacing_modes: ClassVar[tuple[str, ...]] = ("timer",)
+    #: Whether it can run in lockstep (a simulation that waits for the loop); hardware cannot.
+    lockstep: ClassVar[bool] = False
 
     def __init__(self, context: DriverContext, **options: Any):
         if context.pacing not in self.pacing_modes:

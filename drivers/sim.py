@@ -22,6 +22,7 @@ from drivers.plant import SimulatedCrane
 
 class SimulatedDriver(Driver):
     pacing_modes = ("timer", "driver")
+    lockstep = True
 
     def __init__(self, context: DriverContext, clock=time.monotonic, **options):
         watchdog_s = options.pop("watchdog_s", 0.05)

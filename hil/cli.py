@@ -62,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="override the config's controller")
     run.add_argument("--duration", type=_positive_float, help="seconds to run (default: the config's)")
     run.add_argument("--realtime", action="store_true",
-                     help="pace the loop in real time (timer or driver, per the config's runtime.pacing)")
+                     help="pace the loop in real time (timer or driver, per the config's "
+                          "runtime.pacing); implied for every driver but the simulated crane")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.add_argument("--interface", help="CAN interface of a bus driver (replaces driver.options.interface)")
     run.add_argument("--channel", help="CAN channel of a bus driver (replaces driver.options.channel)")
@@ -139,9 +140,11 @@ def _run(args) -> int:
     with tempfile.TemporaryDirectory() as scratch, _stderr_logging():
         log_path = args.log or Path(scratch) / "run.mcap"
         _check_writable(log_path)
-        status = _Status(duration, args.realtime)
+        # Hardware only runs in real time: --realtime is implied for any driver but a simulation.
+        realtime = args.realtime or not _driver_runs_lockstep(args.config, config)
+        status = _Status(duration, realtime)
         try:
-            outcome = runtime.run(config, kind, log_path, duration_s=duration, realtime=args.realtime,
+            outcome = runtime.run(config, kind, log_path, duration_s=duration, realtime=realtime,
                                   on_second=status.update, handle_signals=True)
         except DriverOptionError as error:
             raise ConfigError(f"{args.config}: driver.options: {error}") from None
@@ -154,7 +157,7 @@ def _run(args) -> int:
         elif result.stop_reason != "duration":
             print(f"stopped at t = {result.t_end:.3f} s by {result.stop_reason}; motors at 0 V",
                   file=sys.stderr)
-        if args.realtime:
+        if realtime and result.timing.ticks:
             print(result.timing.format(), file=sys.stderr)
         if outcome.dropped_messages:
             print(f"log: {outcome.dropped_messages} messages dropped (queue full)", file=sys.stderr)
@@ -176,6 +179,15 @@ def _with_bus_flags(config, args):
         return config
     driver = config.driver.model_copy(update={"options": {**config.driver.options, **flags}})
     return config.model_copy(update={"driver": driver})
+
+
+def _driver_runs_lockstep(path: Path, config) -> bool:
+    from drivers.registry import driver_class
+
+    try:
+        return driver_class(config.driver.name).lockstep
+    except LookupError as error:
+        raise ConfigError(f"{path}: driver.name: {error}") from None
 
 
 class _Status:

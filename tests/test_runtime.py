@@ -344,3 +344,14 @@ def test_a_driver_error_is_a_driver_fault(paper_config):
     loop = make_loop(paper_config, LockstepPacer(paper_config.control_period_s), driver=DeadBus(context))
     result = asyncio.run(loop.run(1.0))
     assert result.fault.startswith("DriverError: write failed") and "bus off" in result.fault
+
+
+def test_run_implies_real_time_for_hardware_drivers():
+    """`crane-hil run configs/vcan.yaml` needs no --realtime: a CAN bus cannot run in lockstep.
+    With nobody on the bus, the run takes the fault path instead of being refused as usage."""
+    result = subprocess.run([sys.executable, "-m", "hil.cli", "run", "configs/vcan.yaml", "--interface",
+                             "virtual", "--channel", "nobody-on-this-bus", "--duration", "0.5"],
+                            cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1, result.stderr
+    assert "FAULT" in result.stderr and "no encoder and status frames" in result.stderr
+    assert "Traceback" not in result.stderr

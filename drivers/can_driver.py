@@ -1,0 +1,362 @@
+"""The CAN driver: the crane at the other end of a CAN bus, a rig's drives or `crane-hil emulate`.
+
+python-can opens the bus (any interface it supports; socketcan on vcan0 by default) and a
+`can.Notifier` hands every frame received to this module on the event loop's thread. There
+`drivers.can_protocol` checks it (`FrameChecker`: a bad frame is counted and ignored) and pairs
+the two encoder halves of a sample (`EncoderAssembler`). Only the newest complete sample is
+kept, so nothing queues up behind a slow loop. The frames, the counters, the checksum and the
+drive states are docs/can-protocol.md.
+
+- `read` returns the newest sample with the limit switches of the newest CraneStatus. With
+  "driver" pacing it first waits for a sample it has not returned yet: the loop then runs on
+  the crane's encoder frames, as on a CAN sync.
+- `write` sends a MotorCommand with the enable bit set; `activate` first sends the re-enable
+  edge (reenable 0 then 1) until the crane reports its drives enabled.
+- The fault path (DriverError from `read`): the crane reports its drives in any state but
+  enabled (its watchdog tripped, an e-stop, a drive fault), the crane sends an EStop, the bus
+  reports an error frame (bus-off, say) or receiving fails, no new encoder sample arrives for
+  `feedback_timeout_s`. A frame that cannot be sent raises DriverError from `write`.
+- `safe_state` sends 0 V and an EStop; `deactivate` 0 V with enable cleared.
+
+Options (the config's `driver.options`):
+
+    interface, channel, bitrate   python-can's; what is left out comes from python-can's own
+                                  configuration (CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE,
+                                  CAN_CONFIG, ~/.canrc), and failing that socketcan on vcan0
+    bus_options                   more keyword arguments for can.Bus, e.g. {port: 43113} for
+                                  udp_multicast
+    feedback_timeout_s            no new encoder sample for this long is a fault (default 0.05)
+    connect_timeout_s             how long configure waits for the crane's first frames and
+                                  activate for its drives to enable (default 1.0)
+    watchdog_s                    the crane's drive watchdog: a setting of the crane, which
+                                  `crane-hil emulate` reads from these same options; the driver
+                                  only carries it
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from drivers.base import LIMIT_SWITCHES, Driver, DriverContext, DriverError, DriverOptionError, Measurement
+from drivers.can_protocol import (
+    DATABASE,
+    ERROR_KINDS,
+    EncoderAssembler,
+    Frame,
+    FrameChecker,
+    encode_estop,
+    encode_heartbeat,
+    encode_motor_command,
+)
+
+log = logging.getLogger("crane_hil.can")
+
+DEFAULT_BUS = {"interface": "socketcan", "channel": "vcan0"}
+BUS_OPTION_NAMES = ("interface", "channel", "bitrate", "bus_options")
+DEFAULT_WATCHDOG_S = 0.05  # the crane's drive watchdog, docs/can-protocol.md
+
+# The Notifier's receive thread (interfaces without a file descriptor, such as `virtual`) looks
+# for a stop request this often; stopping waits for it, so it must be short.
+_RECEIVE_POLL_S = 0.02
+_NOTIFIER_STOP_TIMEOUT_S = 0.5
+_HEARTBEAT_PERIOD_S = DATABASE.get_message_by_name("Heartbeat_CONTROLLER").cycle_time / 1000
+
+# The error class bits of an error frame's ID (Linux's linux/can/error.h, as socketcan reports them).
+_ERROR_CLASSES = {
+    0x001: "TX timeout", 0x002: "lost arbitration", 0x004: "controller problem",
+    0x008: "protocol violation", 0x010: "transceiver problem", 0x020: "no ACK on transmission",
+    0x040: "bus-off", 0x080: "bus error", 0x100: "controller restarted",
+}
+
+
+def bus_settings(options: dict[str, Any]) -> dict[str, Any]:
+    """The can.Bus keyword arguments for the bus options among `options` (the rest is ignored).
+
+    Only what is given is passed, so python-can's own configuration fills the gaps; the
+    interface and channel default to socketcan on vcan0 when that has none either.
+    """
+    given = {name: options[name] for name in ("interface", "channel", "bitrate") if name in options}
+    for name in ("interface", "channel"):
+        if name in given and not (isinstance(given[name], str) and given[name]):
+            raise DriverOptionError(f"{name} must be a non-empty string, not {given[name]!r}")
+    if "interface" in given and given["interface"] not in can.VALID_INTERFACES:
+        raise DriverOptionError(f"interface: python-can has no interface {given['interface']!r} "
+                                f"(it has {', '.join(sorted(can.VALID_INTERFACES))})")
+    if "bitrate" in given and not (isinstance(given["bitrate"], int) and given["bitrate"] > 0):
+        raise DriverOptionError(f"bitrate must be a positive integer (bit/s), not {given['bitrate']!r}")
+    extra = options.get("bus_options", {})
+    if not isinstance(extra, dict):
+        raise DriverOptionError(f"bus_options must be a mapping of can.Bus arguments, not {extra!r}")
+    python_can_config = _python_can_config()
+    defaults = {name: value for name, value in DEFAULT_BUS.items() if python_can_config.get(name) is None}
+    return {**defaults, **extra, **given}
+
+
+def _python_can_config() -> dict[str, Any]:
+    """What python-can would configure by itself: its config files, then env variables, then can.rc."""
+    found: dict[str, Any] = {}
+    for source in (can.util.load_file_config(), can.util.load_environment_config(), can.rc):
+        found.update(source)
+    if "bustype" in found:  # python-can's old name for the interface
+        found.setdefault("interface", found.pop("bustype"))
+    return found
+
+
+def describe_bus(settings: dict[str, Any]) -> str:
+    """interface:channel, as people name a bus."""
+    return f"{settings.get('interface') or '(python-can config)'}:{settings.get('channel') or ''}"
+
+
+def positive_option(options: dict[str, Any], name: str, default: float) -> float:
+    """options[name] (or the default), refused unless it is a positive number."""
+    value = options.get(name, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise DriverOptionError(f"{name} must be a positive number of seconds, not {value!r}")
+    return float(value)
+
+
+def describe_error_frame(frame: can.Message) -> str:
+    classes = [name for bit, name in _ERROR_CLASSES.items() if frame.arbitration_id & bit]
+    return f"CAN error frame 0x{frame.arbitration_id:03X} ({', '.join(classes) or 'no error class'})"
+
+
+class CanNode(can.Listener):
+    """One node's end of the bus: frames out with their counters; frames in checked, valid ones handed on.
+
+    The runtime (node CONTROLLER) and the crane emulator (node CRANE) both use it. A received
+    frame with an ID this node sends itself is skipped before the check: on a bus that hears
+    its own frames (udp_multicast does) those are our own, not news. Everything else goes
+    through `checker` (its `errors` count the bad frames); valid frames go to `on_frame`, error
+    frames and receive failures to `on_bus_error`. Both run on the event loop's thread.
+    """
+
+    def __init__(self, bus: can.BusABC, node: str, on_frame: Callable[[Frame], None],
+                 on_bus_error: Callable[[str], None]):
+        self.bus = bus
+        self.checker = FrameChecker()
+        self._own_ids = frozenset(m.frame_id for m in DATABASE.messages if node in m.senders)
+        self._on_frame = on_frame
+        self._on_bus_error = on_bus_error
+        self._names = {m.frame_id: m.name for m in DATABASE.messages}
+        self.sent: Counter[str] = Counter()  # frames sent, by message name
+        self._notifier: can.Notifier | None = None
+        self._closed = False
+
+    def start(self) -> None:
+        """Start receiving, on the running event loop."""
+        self._notifier = can.Notifier(self.bus, [self], timeout=_RECEIVE_POLL_S,
+                                      loop=asyncio.get_running_loop())
+
+    def on_message_received(self, message: can.Message) -> None:
+        if message.is_error_frame:
+            self.checker.check(message)  # counted as an error_frame
+            self._on_bus_error(describe_error_frame(message))
+            return
+        if not message.is_extended_id and message.arbitration_id in self._own_ids:
+            return
+        frame = self.checker.check(message)
+        if frame is not None:
+            self._on_frame(frame)
+
+    def on_error(self, exc: Exception) -> None:
+        self._on_bus_error(f"receiving from the bus failed: {exc!r}")
+
+    def next_counter(self, message_name: str) -> int:
+        """The rolling counter of the next frame of `message_name`: how many have been sent (mod 16
+        on the wire). A frame that failed to send was not sent, so its counter is used again."""
+        return self.sent[message_name]
+
+    def send(self, frame: can.Message) -> None:
+        """Send now or raise can.CanError: a bus that cannot take a frame at once has a problem."""
+        self.bus.send(frame, timeout=0)
+        self.sent[self._names[frame.arbitration_id]] += 1
+
+    def close(self) -> None:
+        """Stop receiving and release the bus; safe to call more than once."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._notifier is not None:
+            self._notifier.stop(timeout=_NOTIFIER_STOP_TIMEOUT_S)
+        self.bus.shutdown()
+
+
+class CanDriver(Driver):
+    pacing_modes = ("timer", "driver")
+
+    def __init__(self, context: DriverContext, **options: Any):
+        self.bus_settings = bus_settings(options)
+        self.feedback_timeout_s = positive_option(options, "feedback_timeout_s", 0.05)
+        self.connect_timeout_s = positive_option(options, "connect_timeout_s", 1.0)
+        positive_option(options, "watchdog_s", DEFAULT_WATCHDOG_S)  # the crane's; checked, not used here
+        for name in (*BUS_OPTION_NAMES, "feedback_timeout_s", "connect_timeout_s", "watchdog_s"):
+            options.pop(name, None)
+        super().__init__(context, **options)
+        if not context.realtime:
+            raise DriverOptionError("the crane on a CAN bus runs in real time: run with --realtime")
+        self._node: CanNode | None = None
+        self._assembler = EncoderAssembler()
+        self._frame_arrived = asyncio.Event()  # set on every valid frame and on a failure
+        self.samples = 0  # complete encoder samples received so far
+        self._samples_read = 0  # ... of which read() has returned the newest
+        self._sample_arrival = 0.0  # time.monotonic() when the newest sample completed
+        self._statuses = 0  # CraneStatus frames received
+        self._drive_state: str | None = None
+        self._limit_switches = (False,) * len(LIMIT_SWITCHES)
+        self._failure: str | None = None  # why the crane or the bus failed; latched
+        self._active = False
+        self._opened_at = 0.0
+        self._start = 0.0
+        self._next_heartbeat = 0.0
+
+    @property
+    def errors(self) -> dict[str, int]:
+        """Bad frames counted and ignored, by kind (can_protocol.ERROR_KINDS)."""
+        return dict(self._node.checker.errors) if self._node is not None else dict.fromkeys(ERROR_KINDS, 0)
+
+    async def open(self) -> None:
+        try:
+            bus = can.Bus(**self.bus_settings)
+        except Exception as error:  # python-can raises many kinds: no such device, bad argument, ...
+            raise DriverError(f"cannot open the CAN bus {describe_bus(self.bus_settings)}: {error}") from error
+        self._node = CanNode(bus, "CONTROLLER", self._on_frame, self._fail)
+        self._node.start()
+        self._opened_at = time.monotonic()
+
+    async def configure(self) -> None:
+        """Wait for the crane's first encoder sample and status: it is there and talking."""
+        await self._wait_for(lambda: self.samples > 0 and self._statuses > 0,
+                             time.monotonic() + self.connect_timeout_s,
+                             lambda: f"no encoder and status frames from the crane on "
+                                     f"{describe_bus(self.bus_settings)} within {self.connect_timeout_s} s "
+                                     f"(is the emulator or the rig running?)")
+
+    async def activate(self) -> None:
+        """Send the re-enable edge until the crane reports its drives enabled (docs/can-protocol.md)."""
+        deadline = time.monotonic() + self.connect_timeout_s
+        while self._drive_state != "enabled":
+            self._send_command(0.0, 0.0, enable=True, reenable=False)
+            self._send_command(0.0, 0.0, enable=True, reenable=True)
+            statuses = self._statuses
+            await self._wait_for(lambda: self._statuses > statuses, deadline,
+                                 lambda: f"the crane's drives did not enable within {self.connect_timeout_s} s: "
+                                         f"they report {self._drive_state}")
+        self._active = True
+        self._start = time.monotonic()
+
+    async def read(self) -> Measurement:
+        if self.context.pacing == "driver":
+            returned = self._samples_read
+            await self._wait_for(lambda: self.samples > returned,
+                                 self._sample_arrival + self.feedback_timeout_s, self._feedback_lost)
+        else:
+            self._raise_if_failed()
+            if time.monotonic() > self._sample_arrival + self.feedback_timeout_s:
+                raise DriverError(self._feedback_lost())
+        self._samples_read = self.samples
+        return Measurement(self._sample_arrival - self._start, self._assembler.latest.counts,
+                           self._limit_switches)
+
+    async def write(self, voltages: np.ndarray) -> None:
+        self._send_command(float(voltages[0]), float(voltages[1]), enable=True)
+        now = time.monotonic()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + _HEARTBEAT_PERIOD_S
+            uptime_ms = int((now - self._opened_at) * 1000)
+            self._send(encode_heartbeat("CONTROLLER", "operational", uptime_ms,
+                                        self._node.next_counter("Heartbeat_CONTROLLER")))
+
+    async def deactivate(self) -> None:
+        self._active = False
+        self._send_command(0.0, 0.0, enable=False)
+
+    async def safe_state(self) -> None:
+        """0 V, then an EStop twice: a receiver that must re-synchronise its counter takes the second."""
+        self._active = False
+        if self._node is None:
+            return
+        steps = (lambda: self._send_command(0.0, 0.0, enable=False), self._send_estop, self._send_estop)
+        for step in steps:
+            try:
+                step()
+            except Exception as error:  # must not raise: try what is left
+                log.error("safe state on %s: %r", describe_bus(self.bus_settings), error)
+
+    async def close(self) -> None:
+        if self._node is None:
+            return
+        bad = {kind: n for kind, n in self._node.checker.errors.items() if n}
+        if bad:
+            log.warning("CAN bus %s: bad frames counted and ignored: %s", describe_bus(self.bus_settings),
+                        ", ".join(f"{kind} {n}" for kind, n in bad.items()))
+        self._node.close()
+
+    # --- receiving (on the event loop's thread, from the Notifier) ---
+
+    def _on_frame(self, frame: Frame) -> None:
+        signals = frame.signals
+        if frame.name == "CraneStatus":
+            self._statuses += 1
+            self._limit_switches = tuple(bool(signals[name]) for name in LIMIT_SWITCHES)
+            self._drive_state = signals["drive_state"]
+            if self._active and self._drive_state != "enabled":
+                fault = signals["drive_fault"]
+                self._fail(f"the crane's drives report {self._drive_state}"
+                           + (f" (drive fault: {fault})" if fault != "none" else ""))
+        elif frame.name == "EStop_CRANE":
+            self._fail(f"the crane sent an emergency stop (reason: {signals['reason']})")
+        elif self._assembler.add(frame) is not None:
+            self.samples += 1
+            self._sample_arrival = time.monotonic()
+        self._frame_arrived.set()
+
+    def _fail(self, reason: str) -> None:
+        if self._failure is None:
+            self._failure = reason
+        self._frame_arrived.set()
+
+    def _raise_if_failed(self) -> None:
+        if self._failure is not None:
+            raise DriverError(self._failure)
+
+    def _feedback_lost(self) -> str:
+        age = time.monotonic() - self._sample_arrival
+        return (f"no new encoder sample from the crane for {age * 1e3:.0f} ms "
+                f"(feedback_timeout_s {self.feedback_timeout_s})")
+
+    async def _wait_for(self, ready: Callable[[], bool], deadline: float, timed_out: Callable[[], str]) -> None:
+        """Until ready() (checked after every valid frame) or a failure; DriverError at the deadline."""
+        while True:
+            self._raise_if_failed()
+            if ready():
+                return
+            self._frame_arrived.clear()
+            try:
+                async with asyncio.timeout_at(deadline):
+                    await self._frame_arrived.wait()
+            except TimeoutError:
+                self._raise_if_failed()
+                raise DriverError(timed_out()) from None
+
+    # --- sending ---
+
+    def _send_command(self, trolley: float, slew: float, enable: bool, reenable: bool = False) -> None:
+        """A MotorCommand; the hoist is held (Assumption 2: the cable length is fixed)."""
+        self._send(encode_motor_command(trolley, slew, 0.0, enable, reenable,
+                                        self._node.next_counter("MotorCommand")))
+
+    def _send_estop(self) -> None:
+        self._send(encode_estop("CONTROLLER", "controller_fault", self._node.next_counter("EStop_CONTROLLER")))
+
+    def _send(self, frame: can.Message) -> None:
+        try:
+            self._node.send(frame)
+        except can.CanError as error:
+            raise DriverError(f"sending {DATABASE.get_message_by_frame_id(frame.arbitration_id).name} "
+                              f"on {describe_bus(self.bus_settings)} failed: {error}") from error

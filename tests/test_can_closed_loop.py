@@ -1,0 +1,254 @@
+"""The closed loop across a CAN bus: the runtime against the crane emulator.
+
+- In one event loop on python-can's `virtual` bus (and on a real SocketCAN vcan0 where there is one).
+- As two real processes, `crane-hil emulate` and `crane-hil run --realtime`, on python-can's
+  `udp_multicast` (every test run on a multicast group and port of its own: everyone on a group
+  hears each other), and on vcan0 where there is one.
+
+What the runtime saw is checked against the emulator's ground truth: every measurement the
+runtime logged is an encoder sample the emulator published, in order, and the summary's
+metrics agree with the truth's on the runtime's time base within the encoder resolution.
+Tests marked `socketcan` need the kernel's vcan0 and skip, saying so, without it.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import random
+import signal
+import socket
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from drivers.plant import ENCODER_CHANNELS
+from hil import build
+from hil.config import load_config
+from hil.mcap_log import McapLog, read_run
+from test_can_driver import RecordingLog, can_config, control_loop, emulator_for, eventually, write_can_config
+
+needs_vcan0 = [pytest.mark.socketcan,
+               pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(),
+                                  reason="no vcan0 interface here (see scripts/uml-vcan.sh)")]
+
+# x indices of the encoder channels but the cable (whose length the plant holds fixed)
+STATE_OF_CHANNEL = {"trolley": 0, "slew": 4, "swing_in_plane": 2, "swing_out_of_plane": 6}
+
+
+@dataclass
+class Bus:
+    """Where a test's two nodes meet: driver options, and the same as `crane-hil` flags."""
+
+    interface: str
+    channel: str
+    options: dict = field(default_factory=dict)  # more driver options (udp_multicast's port)
+    sections: dict = field(default_factory=dict)  # config changes this bus needs
+
+    @property
+    def flags(self) -> list[str]:
+        return ["--interface", self.interface, "--channel", self.channel]
+
+
+def multicast_bus() -> Bus:
+    """udp_multicast on a group and a port of this test run's own."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("", 0))
+        port = probe.getsockname()[1]
+    group = f"239.74.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
+    return Bus("udp_multicast", group, {"bus_options": {"port": port}})
+
+
+def vcan0() -> Bus:
+    """The kernel's vcan0, at 250 Hz: inside User-Mode Linux (one CPU, every system call through
+    the UML kernel) the loop and the emulator cannot both keep 1 kHz; the protocol is the same."""
+    return Bus("socketcan", "vcan0", sections={"control_rate_hz": 250})
+
+
+# --- the runtime's measurements against the emulator's truth ------------------------------------
+
+
+def samples_read(measurement: dict, truth_x: np.ndarray, config) -> np.ndarray:
+    """For each measurement, the index of the emulator's sample that it is, counts equal exactly.
+
+    In order: a measurement is the sample of the one before it or a later one, never an older
+    one. Greedy, the earliest equal sample: where the crane is still that picks an earlier twin,
+    whose counts (and so positions, within half a count) are the same.
+    """
+    counts_per_unit = dict(zip(ENCODER_CHANNELS, build.counts_per_unit(config)))
+    channels = list(STATE_OF_CHANNEL)
+    published = np.column_stack([np.rint(truth_x[:, STATE_OF_CHANNEL[c]] * counts_per_unit[c])
+                                 for c in channels]).astype(int)
+    measured = np.column_stack([measurement[f"counts.{c}"] for c in channels])
+    assert np.all(measurement["counts.cable"] == round(config.plant.parameters.L * counts_per_unit["cable"]))
+    matches, j = [], 0
+    for i, counts in enumerate(measured):
+        while j < len(published) and not np.array_equal(published[j], counts):
+            j += 1
+        assert j < len(published), f"measurement {i} (t = {measurement['t'][i]:.4f} s, counts {counts}) " \
+                                   f"is no sample the emulator published after the previous one"
+        matches.append(j)
+    return np.array(matches)
+
+
+def last_time_outside(t: np.ndarray, x: np.ndarray, target: float, band: float) -> float:
+    """The time after which x stays within band of target (hil.summary.settling_time's rule)."""
+    outside = np.flatnonzero(np.abs(x - target) > band)
+    return float(t[0]) if outside.size == 0 else float(t[min(outside[-1] + 1, len(t) - 1)])
+
+
+def assert_summary_agrees_with_truth(summary: dict, measurement: dict, truth_x: np.ndarray, config):
+    """The summary of the runtime's log against the truth of the samples it read, on its time base.
+
+    Measured positions are the truth quantised, so within half a count of it: peaks and final
+    errors agree within that, and a settling time lies between the truth's with its 2 % band
+    widened and narrowed by a count.
+    """
+    resolution = {c: 1.0 / k for c, k in zip(ENCODER_CHANNELS, build.counts_per_unit(config))}
+    t = measurement["t"]
+    truth = truth_x[samples_read(measurement, truth_x, config)]
+    for key, index, channel in (("max_abs_x3", 2, "swing_in_plane"), ("max_abs_x7", 6, "swing_out_of_plane")):
+        assert abs(summary[key] - np.abs(truth[:, index]).max()) <= resolution[channel] / 2, key
+    targets = dict(zip((0, 2, 4, 6), config.reference.targets))
+    for index, channel in ((0, "trolley"), (2, "swing_in_plane"), (4, "slew"), (6, "swing_out_of_plane")):
+        assert abs(summary["final_error"][index] - (truth[-1, index] - targets[index])) <= resolution[channel] / 2
+    for key, index, channel in (("settle_x1_s", 0, "trolley"), ("settle_x5_s", 4, "slew")):
+        band = 0.02 * abs(targets[index] - measurement["x"][0, index])  # as the summary's
+        count = resolution[channel]
+        assert summary[key] is not None, f"{key}: not settled"
+        earliest = last_time_outside(t, truth[:, index], targets[index], band + count)
+        latest = last_time_outside(t, truth[:, index], targets[index], band - count)
+        assert earliest <= summary[key] <= latest, (key, earliest, summary[key], latest)
+
+
+# --- in one event loop --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("pacing", ["driver", "timer"])
+@pytest.mark.parametrize("bus", [pytest.param(None, id="virtual"),  # can_config's own virtual channel
+                                 pytest.param(vcan0(), marks=needs_vcan0, id="vcan0")])
+def test_the_closed_loop_in_one_event_loop(tmp_path, bus, pacing):
+    options = {} if bus is None else {"interface": bus.interface, "channel": bus.channel}
+    config = can_config(tmp_path, options, runtime={"pacing": pacing}, **(bus.sections if bus else {}))
+    path = tmp_path / "run.mcap"
+    emulator_log = RecordingLog()
+    emulator = emulator_for(config, emulator_log)
+
+    async def scenario():
+        serving = asyncio.create_task(emulator.run())
+        with McapLog(path) as log:
+            driver = build.driver(config, realtime=True)
+            result = await control_loop(config, driver, log).run(1.0)
+        await eventually(lambda: emulator.state == "disabled", "the runtime's deactivate received")
+        emulator.stop()
+        await serving
+        return result, driver
+
+    result, driver = asyncio.run(scenario())
+    assert result.fault is None and result.stop_reason == "duration"
+    assert not any(driver.errors.values()) and not any(emulator.node.checker.errors.values())
+    truth_x = np.array(emulator_log.series("/plant/truth", "x"))
+    samples_read(read_run(path).series("/crane/measurement"), truth_x, config)
+    assert truth_x[-1, 4] > 0.05  # the slew moved toward its 0.593 rad
+
+
+# --- two processes ------------------------------------------------------------------------------
+
+
+def crane_hil(*args) -> list[str]:
+    return [sys.executable, "-m", "hil.cli", *map(str, args)]
+
+
+def start_emulator(config_path, bus: Bus, truth_path) -> subprocess.Popen:
+    """`crane-hil emulate` serving the bus, once it says it is ready."""
+    process = subprocess.Popen(crane_hil("emulate", config_path, *bus.flags, "--log", truth_path),
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ready = process.stdout.readline()
+    rate = load_config(config_path).control_rate_hz
+    if ready != f"crane emulator on {bus.interface}:{bus.channel} at {rate:g} Hz\n":
+        process.kill()
+        pytest.fail(f"the emulator did not start: {ready!r} {process.stderr.read()}")
+    return process
+
+
+def stop_emulator(process: subprocess.Popen, signum=signal.SIGINT) -> str:
+    """Stop it as a user would; it must exit 0. Returns its stderr."""
+    process.send_signal(signum)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    return stderr
+
+
+def two_process_config(tmp_path, bus: Bus):
+    return write_can_config(tmp_path, {"interface": bus.interface, "channel": bus.channel, **bus.options,
+                                       "watchdog_s": 0.5}, **bus.sections)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", [pytest.param(multicast_bus(), id="udp_multicast"),
+                                 pytest.param(vcan0(), marks=needs_vcan0, id="vcan0")])
+def test_across_two_processes_the_scenario_settles_and_agrees_with_the_truth(tmp_path, bus):
+    config_path = two_process_config(tmp_path, bus)
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emulator = start_emulator(config_path, bus, truth_path)
+    try:
+        run = subprocess.run(crane_hil("run", config_path, "--realtime", *bus.flags, "--log", run_path),
+                             cwd=REPO, capture_output=True, text=True, timeout=600)
+    finally:
+        emulator_stderr = stop_emulator(emulator)
+    assert run.returncode == 0, run.stderr
+    assert "bad frames: none" in emulator_stderr, emulator_stderr
+    summary = subprocess.run(crane_hil("summary", run_path, "--json"), cwd=REPO, capture_output=True,
+                             text=True, timeout=120)
+    assert summary.returncode == 0, summary.stderr
+    truth = read_run(truth_path)
+    assert truth.complete
+    config = load_config(config_path)
+    assert_summary_agrees_with_truth(json.loads(summary.stdout), read_run(run_path).series("/crane/measurement"),
+                                     truth.series("/plant/truth")["x"], config)
+
+
+def test_sigstop_on_the_runtime_trips_the_crane_watchdog_and_only_a_new_run_reenables(tmp_path):
+    bus = multicast_bus()
+    config_path = two_process_config(tmp_path, bus)
+    truth_path = tmp_path / "truth.mcap"
+    emulator = start_emulator(config_path, bus, truth_path)
+    try:
+        runtime = subprocess.Popen(crane_hil("run", config_path, "--realtime", *bus.flags, "--duration", 60,
+                                             "--log", tmp_path / "stopped.mcap"),
+                                   cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for line in runtime.stderr:
+            if line.startswith("t = "):  # the loop is ticking
+                break
+        else:
+            pytest.fail(f"the run never ticked: {runtime.communicate()}")
+        runtime.send_signal(signal.SIGSTOP)
+        for line in emulator.stderr:  # its drive state changes, as they happen
+            if "-> watchdog_tripped" in line:
+                break
+        runtime.send_signal(signal.SIGCONT)
+        _, stderr = runtime.communicate(timeout=60)
+        assert runtime.returncode == 1 and "FAULT" in stderr, stderr
+        again = subprocess.run(crane_hil("run", config_path, "--realtime", *bus.flags, "--duration", 1),
+                               cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert again.returncode == 0, again.stderr
+    finally:
+        stop_emulator(emulator, signal.SIGTERM)
+    truth = read_run(truth_path)
+    assert truth.complete
+    events = truth.series("/crane/safety")
+    changes = [detail.split(":")[0] for detail in events["detail"]]
+    assert changes == ["disabled -> enabled", "enabled -> watchdog_tripped",
+                       "watchdog_tripped -> estopped",  # the stopped run's safe state, once continued
+                       "estopped -> enabled", "enabled -> disabled"]  # the new run
+    enabled, tripped, _, reenabled, disabled = events["t"]
+    command = truth.series("/crane/command")
+    t, applied = command["t"], np.abs(command["u_applied"]).max(axis=1)
+    assert applied[(t > enabled) & (t < tripped)].max() > 0.0
+    assert np.all(applied[(t > tripped) & (t < reenabled)] == 0.0)
+    assert applied[(t > reenabled) & (t < disabled)].max() > 0.0

@@ -1,0 +1,490 @@
+"""The CAN driver and the crane emulator on python-can's `virtual` bus, in one process and one
+event loop: bad frames, the crane's watchdog and re-enable handshake, the e-stop, bus errors and
+feedback loss, the options. A raw python-can Bus plays the other node where a test needs frames
+that no well-behaved node would send. Each test has a bus channel of its own.
+
+No test depends on how fast this machine is: a test waits for what it needs to see (`eventually`
+only guards against a hang), and asserts what happened, never how soon.
+"""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO
+from drivers.base import DriverContext, DriverError, DriverOptionError
+from drivers.can_driver import CanDriver, bus_settings
+from drivers.can_emulator import CraneEmulator
+from drivers.can_protocol import (
+    ERROR_KINDS,
+    encode_crane_status,
+    encode_encoder_frames,
+    encode_estop,
+    encode_motor_command,
+)
+from drivers.registry import driver_class
+from hil import build
+from hil.config import load_config
+from hil.loop import ControlLoop
+from hil.mcap_log import McapLog, read_run
+from hil.runtime import PACERS
+
+VCAN_YAML = REPO / "configs" / "vcan.yaml"
+BUS_OFF = 0x040  # the error class bit of an error frame's ID that says bus-off (linux/can/error.h)
+
+
+def write_can_config(tmp_path, options=None, **sections):
+    """configs/vcan.yaml on a virtual bus of this test's own, with `options` and `sections` merged in.
+
+    Generous time limits where a test is not about them: this VM's host pauses it for up to
+    ~190 ms, which would otherwise trip the loop's gap limit or the crane's watchdog.
+    """
+    data = {
+        "extends": str(VCAN_YAML),
+        "driver": {"options": {"interface": "virtual", "channel": uuid.uuid4().hex,
+                               "feedback_timeout_s": 1.0, "watchdog_s": 1.0, **(options or {})}},
+        **sections,
+    }
+    data["runtime"] = {"gap_limit_s": 5.0, **sections.get("runtime", {})}
+    data["safety"] = {"stale_after_s": 5.0, **sections.get("safety", {})}
+    path = tmp_path / f"can-{uuid.uuid4().hex[:8]}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def can_config(tmp_path, options=None, **sections):
+    """The validated Config of write_can_config(...)."""
+    return load_config(write_can_config(tmp_path, options, **sections))
+
+
+class RecordingLog:
+    """What an emulator writes to its log, kept in memory: (topic, t, message) tuples."""
+
+    def __init__(self):
+        self.messages = []
+
+    def write(self, topic, t, message):
+        self.messages.append((topic, t, message))
+
+    def series(self, topic, field):
+        return [message[field] for name, _, message in self.messages if name == topic]
+
+    def state_changes(self):
+        """(t, "old -> new: why") of every drive state change."""
+        return [(t, message["detail"]) for name, t, message in self.messages if name == "/crane/safety"]
+
+    def applied(self, start=-np.inf, end=np.inf):
+        """The voltages the motors had at the ticks between start and end."""
+        return np.array([message["u_applied"] for name, t, message in self.messages
+                         if name == "/crane/command" and start < t < end])
+
+
+def emulator_for(config, log=None) -> CraneEmulator:
+    bus = can.Bus(**bus_settings(config.driver.options))
+    return CraneEmulator(build.plant_config(config), config.control_period_s, bus,
+                         config.driver.options["watchdog_s"], log)
+
+
+def control_loop(config, driver, log=None) -> ControlLoop:
+    return ControlLoop(driver, build.sensing(config), build.reference(config), build.controller(config),
+                       build.safety(config), PACERS[config.runtime.pacing](config.control_period_s),
+                       gap_limit_s=config.runtime.gap_limit_s, log=log)
+
+
+def raw_bus(config) -> can.BusABC:
+    """A plain python-can bus on the config's channel, for frames made by hand."""
+    return can.Bus(interface="virtual", channel=config.driver.options["channel"])
+
+
+async def eventually(condition, what: str) -> None:
+    """Wait until condition() holds; the 60 s limit only turns a hang into a failure."""
+    deadline = time.monotonic() + 60
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"never happened: {what}")
+        await asyncio.sleep(0.001)
+
+
+def bad_checksum(frame: can.Message) -> can.Message:
+    frame.data[0] ^= 0xFF
+    return frame
+
+
+def truncated(frame: can.Message) -> can.Message:
+    return can.Message(arbitration_id=frame.arbitration_id, data=frame.data[:-1], is_extended_id=False)
+
+
+def unknown_ids() -> list[can.Message]:
+    """An ID the DBC does not have, and a known ID in extended (29-bit) form."""
+    return [can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False),
+            can.Message(arbitration_id=0x180, data=bytes(8), is_extended_id=True)]
+
+
+# --- the driver, with a raw bus as the crane ----------------------------------------------------
+
+
+def test_the_driver_counts_and_ignores_every_bad_frame(tmp_path):
+    config = can_config(tmp_path, {"feedback_timeout_s": 60.0}, runtime={"pacing": "timer"})
+    crane = raw_bus(config)
+    driver = build.driver(config, realtime=True)
+    good = [(100 * i, 10 * i, 9000, i, -i) for i in range(8)]  # a new sample for each step below
+    never = (7777, 7777, 7777, 7777, 7777)  # the counts of every bad encoder frame
+
+    def sample(counts, counter):
+        return encode_encoder_frames(counts, counter, counter)
+
+    def status(state, counter):
+        return encode_crane_status((False,) * 4, state, "none", counter)
+
+    # (kind counted, bad frames, the next good sample's frame counter)
+    cases = [
+        ("bad_checksum", [bad_checksum(f) for f in sample(never, 1)], 1),
+        ("repeated_counter", list(sample(never, 1)), 2),  # after the good sample 1 below
+        ("wrong_length", [truncated(f) for f in sample(never, 3)], 3),
+        ("unknown_id", unknown_ids(), 4),
+        ("skipped_counter", list(sample(never, 9)), 10),  # re-synchronised on 9: 10 is next
+    ]
+
+    async def scenario():
+        await driver.open()
+        for frame in (status("enabled", 0), *sample(good[0], 0)):
+            crane.send(frame)
+        await driver.configure()
+        await driver.activate()  # the crane already reports enabled
+        assert (await driver.read()).counts == good[0]
+        for step, (kind, frames, next_counter) in enumerate(cases, start=1):
+            for frame in frames:
+                crane.send(frame)
+            await eventually(lambda: driver.errors[kind] == 2, f"two {kind} counted")
+            assert (await driver.read()).counts == good[step - 1], kind  # nothing of them taken
+            for frame in sample(good[step], next_counter):
+                crane.send(frame)
+            await eventually(lambda: driver.samples == step + 1, f"the good sample after {kind}")
+            assert (await driver.read()).counts == good[step], kind
+        # Bad status and e-stop frames are not acted on either: neither stops the run.
+        for frame in (bad_checksum(status("estopped", 1)), bad_checksum(encode_estop("CRANE", "operator", 0)),
+                      status(9, 1)):  # drive_state 9 has no name
+            crane.send(frame)
+        await eventually(lambda: driver.errors["undefined_value"] == 1, "the unnamed drive state counted")
+        for frame in sample(good[len(cases) + 1], 11):
+            crane.send(frame)
+        await eventually(lambda: driver.samples == len(cases) + 2, "the last good sample")
+        assert (await driver.read()).counts == good[len(cases) + 1]
+        await driver.deactivate()
+        await driver.close()
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        crane.shutdown()
+    expected = dict.fromkeys(ERROR_KINDS, 0) | {kind: 2 for kind, _, _ in cases}
+    expected["bad_checksum"] += 2
+    expected["undefined_value"] = 1
+    assert driver.errors == expected
+
+
+def test_without_a_crane_on_the_bus_configure_fails_naming_the_bus(tmp_path):
+    config = can_config(tmp_path, {"connect_timeout_s": 0.2})
+    driver = build.driver(config, realtime=True)
+
+    async def scenario():
+        await driver.open()
+        try:
+            await driver.configure()
+        finally:
+            await driver.close()
+
+    with pytest.raises(DriverError, match=f"no encoder and status frames .* virtual:{config.driver.options['channel']}"):
+        asyncio.run(scenario())
+
+
+# --- the emulator, with a raw bus as the controller ---------------------------------------------
+
+
+def test_the_emulator_counts_and_ignores_every_bad_frame(tmp_path):
+    config = can_config(tmp_path)
+    log = RecordingLog()
+    emulator = emulator_for(config, log)
+    controller = raw_bus(config)
+
+    def command(volts, counter, enable=True, reenable=False):
+        return encode_motor_command(volts, -volts, 0.0, enable, reenable, counter)
+
+    # Each bad frame asks for 9 V with enable = 0: acted on, it would change voltage and state.
+    cases = [
+        ("bad_checksum", [bad_checksum(command(9.0, 1, enable=False))], 1),
+        ("repeated_counter", [command(9.0, 1, enable=False)], 2),  # after the good command 1 below
+        ("wrong_length", [truncated(command(9.0, 3, enable=False))], 3),
+        ("unknown_id", unknown_ids(), 4),
+        ("skipped_counter", [command(9.0, 9, enable=False)], 10),
+    ]
+
+    async def scenario():
+        serving = asyncio.create_task(emulator.run())
+        controller.send(command(1.0, 0))
+        await eventually(lambda: emulator.state == "enabled", "enabled by a good command")
+        for step, (kind, frames, next_counter) in enumerate(cases, start=1):
+            for frame in frames:
+                controller.send(frame)
+            await eventually(lambda: emulator.node.checker.errors[kind] == len(frames), f"{kind} counted")
+            assert emulator.state == "enabled" and emulator.requested == (float(step), -float(step)), kind
+            controller.send(command(float(step + 1), next_counter))
+            await eventually(lambda: emulator.requested == (step + 1.0, -step - 1.0), f"the command after {kind}")
+        # A bad e-stop stops nothing; bad commands do not feed the watchdog, which trips.
+        controller.send(bad_checksum(encode_estop("CONTROLLER", "operator", 0)))
+        await eventually(lambda: emulator.node.checker.errors["bad_checksum"] == 2, "the bad e-stop counted")
+        assert emulator.state == "enabled"
+        while emulator.state == "enabled":
+            controller.send(bad_checksum(command(2.0, 11)))
+            await asyncio.sleep(0.005)
+        assert emulator.state == "watchdog_tripped"
+        # A bad frame with the re-enable edge does not re-enable, nor a good one without it.
+        accepted = emulator.node.checker.accepted["MotorCommand"]
+        controller.send(bad_checksum(command(0.0, 11, reenable=True)))
+        controller.send(command(0.0, 11))
+        await eventually(lambda: emulator.node.checker.accepted["MotorCommand"] == accepted + 1,
+                         "the good command without the edge received")
+        assert emulator.state == "watchdog_tripped"
+        controller.send(command(0.5, 12, reenable=True))
+        await eventually(lambda: emulator.state == "enabled", "re-enabled by the good edge")
+        emulator.stop()
+        await serving
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        controller.shutdown()
+    assert 9.0 not in np.abs(log.series("/crane/command", "u_requested"))
+    assert 9.0 not in np.abs(log.applied())
+    errors = emulator.node.checker.errors
+    assert {kind: errors[kind] for kind, _, _ in cases[1:]} == {"repeated_counter": 1, "wrong_length": 1,
+                                                                "unknown_id": 2, "skipped_counter": 1}
+    assert errors["error_frame"] == errors["remote_frame"] == errors["undefined_value"] == 0
+
+
+# --- the closed loop's failures: the runtime's fault path ---------------------------------------
+
+
+def run_with_emulator(config, tmp_path, during, duration_s=30.0):
+    """The control loop against the emulator in one event loop, `during(loop, emulator)` beside it.
+
+    Returns the run's result, its log (read back) and the emulator with its recorded log.
+    """
+    path = tmp_path / "run.mcap"
+    emulator_log = RecordingLog()
+    emulator = emulator_for(config, emulator_log)
+
+    async def scenario():
+        serving = asyncio.create_task(emulator.run())
+        with McapLog(path) as log:
+            loop = control_loop(config, build.driver(config, realtime=True), log)
+            side = asyncio.create_task(during(loop, emulator))
+            result = await loop.run(duration_s)
+            side.cancel()  # done, unless the run ended before it came to act
+            await asyncio.gather(side, return_exceptions=True)
+        emulator.stop()
+        await serving
+        return result
+
+    result = asyncio.run(scenario())
+    return result, read_run(path), emulator
+
+
+def assert_fault_path(result, run, *words):
+    """The run stopped on a driver fault that says `words`, recorded it, and ended at 0 V."""
+    assert result.fault is not None and result.stop_reason == "fault"
+    for word in words:
+        assert word in result.fault, result.fault
+    safety = run.series("/crane/safety")
+    faults = list(safety["detail"][safety["fault"]])
+    assert list(safety["event"][safety["fault"]]) == ["driver_fault"], faults
+    for word in words:
+        assert word in faults[0]
+    command = run.series("/crane/command")
+    np.testing.assert_array_equal(command["u_applied"][-1], [0.0, 0.0])
+    assert np.abs(command["u_applied"]).max() > 0.0  # it had been driving the crane
+
+
+async def after_ticks(loop, ticks: int) -> None:
+    await eventually(lambda: loop.timing.ticks >= ticks, f"{ticks} ticks")
+
+
+def test_an_estop_frame_on_the_bus_stops_the_crane_and_the_run(tmp_path):
+    config = can_config(tmp_path)
+    operator = raw_bus(config)  # another node on the bus, pressing the e-stop
+
+    async def press_estop(loop, emulator):
+        await after_ticks(loop, 200)
+        for counter in range(2):  # as the protocol says: repeated, not sent once
+            operator.send(encode_estop("CONTROLLER", "operator", counter))
+
+    try:
+        result, run, emulator = run_with_emulator(config, tmp_path, press_estop)
+    finally:
+        operator.shutdown()
+    assert_fault_path(result, run, "the crane's drives report estopped")
+    assert emulator.state == "estopped"  # latched: the runtime's deactivate (enable = 0) does not clear it
+    (estop_t, detail), = [change for change in emulator.log.state_changes() if "-> estopped" in change[1]]
+    assert detail == "enabled -> estopped: EStop from CONTROLLER (reason: operator)"
+    assert np.abs(emulator.log.applied(end=estop_t)).max() > 0.0
+    assert np.all(emulator.log.applied(start=estop_t) == 0.0)
+
+
+def test_an_estop_from_the_crane_is_a_fault(tmp_path):
+    config = can_config(tmp_path)
+    crane_panel = raw_bus(config)
+
+    async def crane_estop(loop, emulator):
+        await after_ticks(loop, 200)
+        crane_panel.send(encode_estop("CRANE", "limit_switch", 0))
+
+    try:
+        result, run, emulator = run_with_emulator(config, tmp_path, crane_estop)
+    finally:
+        crane_panel.shutdown()
+    assert_fault_path(result, run, "the crane sent an emergency stop (reason: limit_switch)")
+    assert emulator.state == "estopped"  # the runtime's safe state sent its own EStop
+
+
+def test_a_bus_off_error_frame_is_a_fault(tmp_path):
+    config = can_config(tmp_path)
+    controller_chip = raw_bus(config)  # what a CAN controller reports, as socketcan delivers it
+
+    async def bus_off(loop, emulator):
+        await after_ticks(loop, 200)
+        controller_chip.send(can.Message(arbitration_id=BUS_OFF, data=bytes(8), is_error_frame=True,
+                                         is_extended_id=False))
+
+    try:
+        result, run, emulator = run_with_emulator(config, tmp_path, bus_off)
+    finally:
+        controller_chip.shutdown()
+    assert_fault_path(result, run, "CAN error frame 0x040 (bus-off)")
+
+
+def test_feedback_that_stops_arriving_is_a_fault(tmp_path):
+    config = can_config(tmp_path, {"feedback_timeout_s": 0.1})
+
+    async def crane_goes_quiet(loop, emulator):
+        await after_ticks(loop, 200)
+        emulator.stop()
+
+    result, run, emulator = run_with_emulator(config, tmp_path, crane_goes_quiet)
+    assert_fault_path(result, run, "no new encoder sample from the crane", "feedback_timeout_s 0.1")
+
+
+# --- the watchdog and the re-enable handshake ----------------------------------------------------
+
+
+def test_the_watchdog_drops_the_motors_when_commands_stop_and_only_a_reenable_restores_them(tmp_path):
+    config = can_config(tmp_path, {"watchdog_s": 0.5})
+    log = RecordingLog()
+    emulator = emulator_for(config, log)
+    volts = np.array([1.5, -1.5])
+
+    async def drive(driver, ticks):
+        for _ in range(ticks):
+            await driver.read()  # driver pacing: one write per encoder sample
+            await driver.write(volts)
+
+    async def scenario():
+        serving = asyncio.create_task(emulator.run())
+        driver = build.driver(config, realtime=True)
+        await driver.open()
+        await driver.configure()
+        await driver.activate()
+        await drive(driver, 50)
+        # The runtime stalls: no commands. The crane's watchdog trips and the motors stop.
+        await eventually(lambda: emulator.state == "watchdog_tripped", "the watchdog tripped")
+        assert emulator.crane.voltages == [0.0, 0.0]
+        # Commands resume, without the re-enable edge: the motors stay off, the runtime faults.
+        accepted = emulator.node.checker.accepted["MotorCommand"]
+        for _ in range(20):
+            await driver.write(volts)
+        await eventually(lambda: emulator.node.checker.accepted["MotorCommand"] == accepted + 20,
+                         "the resumed commands received")
+        with pytest.raises(DriverError, match="the crane's drives report watchdog_tripped"):
+            await drive(driver, 50)
+        assert emulator.state == "watchdog_tripped" and emulator.crane.voltages == [0.0, 0.0]
+        await driver.safe_state()
+        await driver.close()
+        # A new run re-enables with the edge, and the crane moves again.
+        again = build.driver(config, realtime=True)
+        await again.open()
+        await again.configure()
+        await again.activate()
+        await drive(again, 50)
+        await again.deactivate()
+        await again.close()
+        emulator.stop()
+        await serving
+
+    asyncio.run(scenario())
+    (enabled, _), (tripped, _), (estopped, _), (reenabled, why), (disabled, _) = changes = log.state_changes()
+    assert [detail.split(":")[0] for _, detail in changes] == [
+        "disabled -> enabled", "enabled -> watchdog_tripped", "watchdog_tripped -> estopped",
+        "estopped -> enabled", "enabled -> disabled"]
+    assert "re-enable edge" in why
+    assert volts.tolist() in log.applied(enabled, tripped).tolist()  # driven, until the trip
+    assert np.all(log.applied(tripped, reenabled) == 0.0)  # then off, resumed commands or not
+    assert volts.tolist() in log.applied(reenabled, disabled).tolist()  # driven again
+
+
+# --- options ------------------------------------------------------------------------------------
+
+
+def test_the_registry_has_the_can_driver():
+    assert driver_class("socketcan") is CanDriver
+
+
+def realtime_context(config, pacing="driver"):
+    return DriverContext(config.control_period_s, pacing, True, build.plant_config(config))
+
+
+@pytest.mark.parametrize("options, named", [
+    ({"interface": "no-such-interface"}, "interface"),
+    ({"channel": ""}, "channel"),
+    ({"bitrate": -500000}, "bitrate"),
+    ({"bus_options": [1, 2]}, "bus_options"),
+    ({"feedback_timeout_s": 0}, "feedback_timeout_s"),
+    ({"connect_timeout_s": "soon"}, "connect_timeout_s"),
+    ({"watchdog_s": -1}, "watchdog_s"),
+    ({"chanel": "vcan0"}, "unknown option"),
+])
+def test_a_bad_option_is_refused_by_name(paper_config, options, named):
+    with pytest.raises(DriverOptionError, match=named):
+        CanDriver(realtime_context(paper_config), **options)
+
+
+def test_lockstep_and_unknown_pacing_are_refused(paper_config):
+    context = realtime_context(paper_config)
+    with pytest.raises(DriverOptionError, match="--realtime"):
+        CanDriver(dataclasses.replace(context, realtime=False))
+    with pytest.raises(DriverOptionError, match="pacing"):
+        CanDriver(dataclasses.replace(context, pacing="sync-frame"))
+
+
+def test_bus_settings_pass_only_what_is_given_and_let_python_can_fill_the_rest(monkeypatch, tmp_path):
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.canrc of this machine's
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    assert bus_settings({}) == {"interface": "socketcan", "channel": "vcan0"}
+    assert bus_settings({"channel": "can1", "bitrate": 500000, "feedback_timeout_s": 1.0}) == {
+        "interface": "socketcan", "channel": "can1", "bitrate": 500000}
+    assert bus_settings({"interface": "udp_multicast", "channel": "239.74.163.2",
+                         "bus_options": {"port": 43114}}) == {
+        "interface": "udp_multicast", "channel": "239.74.163.2", "port": 43114}
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-the-environment")
+    assert bus_settings({}) == {}  # can.Bus takes both from the environment itself
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL"):
+        monkeypatch.delenv(name)
+    (tmp_path / ".canrc").write_text("[default]\ninterface = virtual\n")
+    assert bus_settings({}) == {"channel": "vcan0"}  # the interface from ~/.canrc
