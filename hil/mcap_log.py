@@ -485,6 +485,12 @@ class McapLog:
         else:
             self._send(_METADATA, 0, orjson.dumps({"name": name, "data": data}))
 
+    def keep_writer_on(self, cpus: set[int]) -> None:
+        """Run the writer process only on these CPUs (so it never competes with a loop pinned
+        to another); a no-op for a foreground log."""
+        if self._process is not None:
+            os.sched_setaffinity(self._process.pid, cpus)
+
     @property
     def dropped(self) -> int:
         """How many messages ``write`` has dropped: the buffer was full, or the writer had failed."""

@@ -7,6 +7,7 @@ finished); a second SIGINT aborts the tick in progress, still with 0 V and the l
 from __future__ import annotations
 
 import asyncio
+import os
 import platform
 import signal
 import sys
@@ -80,7 +81,7 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
                        gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),
                        log=log, overrun_warning_interval_s=config.runtime.overrun_warning_interval_s)
     try:
-        with _realtime_settings(realtime):
+        with _realtime_settings(realtime, log):
             result = asyncio.run(_drive(loop, duration_s or config.duration_s, on_second,
                                         handle_signals))
         if log is not None:
@@ -130,8 +131,9 @@ async def _drive(loop: ControlLoop, duration, on_second, handle_signals: bool) -
 
 
 @contextmanager
-def _realtime_settings(realtime: bool):
-    """One BLAS thread always; in real time also a short GIL switch interval.
+def _realtime_settings(realtime: bool, log: McapLog | None):
+    """One BLAS thread always; in real time also a short GIL switch interval, and where there
+    are two cores or more, the loop on one of them and the log's writer process on the others.
 
     The step's products are small, and a second OpenBLAS thread spinning on the other core made
     the rank-1 update four times slower. Any other thread (a bus library's receiver, the
@@ -139,10 +141,21 @@ def _realtime_settings(realtime: bool):
     than a whole control period.
     """
     interval = sys.getswitchinterval()
+    cpus = os.sched_getaffinity(0)
+    pin = realtime and len(cpus) > 1
     with threadpool_limits(limits=1):
         if realtime:
             sys.setswitchinterval(0.00005)
+        if pin:
+            # Measured here: 35 missed deadlines in 10 s with the log on and both left to the
+            # scheduler, 15 with them pinned apart, 11 with the log off.
+            loop_cpu = max(cpus)
+            if log is not None:
+                log.keep_writer_on(cpus - {loop_cpu})
+            os.sched_setaffinity(0, {loop_cpu})
         try:
             yield
         finally:
             sys.setswitchinterval(interval)
+            if pin:
+                os.sched_setaffinity(0, cpus)
