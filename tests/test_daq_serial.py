@@ -289,18 +289,18 @@ def test_the_driver_is_registered_and_runs_in_real_time_only(serial_config):
                         **serial_config.driver.options)
 
 
-def test_crane_hil_run_without_realtime_or_without_a_board(tmp_path):
+def test_crane_hil_run_without_a_board(tmp_path):
+    """No board at the port: the fault path (exit 1, a clear message), with or without
+    --realtime (a board only runs in real time, so `run` implies it)."""
     config = serial_test_config(tmp_path)
-    lockstep = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(config)], cwd=REPO,
-                              capture_output=True, text=True, timeout=HANG_GUARD_S)
-    assert lockstep.returncode == 2 and "--realtime" in lockstep.stderr
     missing = tmp_path / "no-such-port"
-    nothing = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(config), "--realtime",
-                              "--port", str(missing)], cwd=REPO, capture_output=True, text=True,
-                             timeout=HANG_GUARD_S)
-    assert nothing.returncode == 1, nothing.stderr
-    assert f"cannot open the board's port {missing}" in nothing.stderr
-    assert "Traceback" not in nothing.stderr
+    for flags in (["--realtime"], []):
+        nothing = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(config), *flags,
+                                  "--port", str(missing)], cwd=REPO, capture_output=True, text=True,
+                                 timeout=HANG_GUARD_S)
+        assert nothing.returncode == 1, nothing.stderr
+        assert f"cannot open the board's port {missing}" in nothing.stderr
+        assert "Traceback" not in nothing.stderr
 
 
 # --- random bytes on the line -------------------------------------------------------------------
