@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES, DriverOptionError
+from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES, DriverError, DriverOptionError
 
 MOTORS = ("trolley", "slew")  # the Driver's voltages, in this order
 
@@ -67,6 +67,15 @@ class ChannelMap:
                                         f"not {beyond}")
 
     # Host side: board readings in, motor voltages out.
+
+    @staticmethod
+    def motor_volts(voltages) -> list[float]:
+        """[trolley, slew] motor volts as floats; DriverError for a non-finite one (never sent,
+        whatever the caller: the safety layer should have stopped it already)."""
+        motor = voltages.tolist()
+        if not all(map(math.isfinite, motor)):
+            raise DriverError(f"refusing to send non-finite voltages {motor}")
+        return motor
 
     def output_volts(self, motor_voltages: Sequence[float]) -> list[float]:
         """What to write to `analog_channels` for [trolley, slew] motor volts: divided by the

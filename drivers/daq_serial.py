@@ -390,9 +390,7 @@ class DaqSerialDriver(Driver):
                            self.channels.limit_switches(sample.digital))
 
     async def write(self, voltages: np.ndarray) -> None:
-        motor = voltages.tolist()
-        if not all(map(math.isfinite, motor)):
-            raise DriverError(f"refusing to send non-finite voltages {motor}")
+        motor = self.channels.motor_volts(voltages)
         if self._watchdog_expired and not any(motor):
             return  # the outputs are at the expiration state, 0 V; the board would refuse
         volts = self.channels.output_volts(motor)

@@ -110,9 +110,7 @@ class QuanserHilDriver(Driver):
                            tuple(bool(v) for v in self._digital.tolist()))
 
     async def write(self, voltages: np.ndarray) -> None:
-        motor = voltages.tolist()
-        if not all(map(math.isfinite, motor)):
-            raise DriverError(f"refusing to send non-finite voltages {motor}")
+        motor = self.channels.motor_volts(voltages)
         if self._watchdog_expired and not any(motor):
             return  # the outputs are at the expiration state, 0 V; the card would refuse
         with self._hil_calls("write"):
