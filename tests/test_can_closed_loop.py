@@ -12,7 +12,6 @@ Tests marked `socketcan` need the kernel's vcan0 and skip, saying so, without it
 """
 from __future__ import annotations
 
-import asyncio
 import json
 import random
 import signal
@@ -29,8 +28,8 @@ from conftest import REPO
 from drivers.plant import ENCODER_CHANNELS
 from hil import build
 from hil.config import load_config
-from hil.mcap_log import McapLog, read_run
-from test_can_driver import RecordingLog, can_config, control_loop, emulator_for, eventually, write_can_config
+from hil.mcap_log import read_run
+from test_can_driver import can_config, run_with_emulator, write_can_config
 
 needs_vcan0 = [pytest.mark.socketcan,
                pytest.mark.skipif(not Path("/sys/class/net/vcan0").exists(),
@@ -134,25 +133,18 @@ def assert_summary_agrees_with_truth(summary: dict, measurement: dict, truth_x: 
 def test_the_closed_loop_in_one_event_loop(tmp_path, bus, pacing):
     options = {} if bus is None else {"interface": bus.interface, "channel": bus.channel}
     config = can_config(tmp_path, options, runtime={"pacing": pacing}, **(bus.sections if bus else {}))
-    path = tmp_path / "run.mcap"
-    emulator_log = RecordingLog()
-    emulator = emulator_for(config, emulator_log)
+    drivers = []
 
-    async def scenario():
-        serving = asyncio.create_task(emulator.run())
-        with McapLog(path) as log:
-            driver = build.driver(config, realtime=True)
-            result = await control_loop(config, driver, log).run(1.0)
-        await eventually(lambda: emulator.state == "disabled", "the runtime's deactivate received")
-        emulator.stop()
-        await serving
-        return result, driver
+    async def keep_driver(loop, emulator):
+        drivers.append(loop.driver)
 
-    result, driver = asyncio.run(scenario())
+    result, run, emulator = run_with_emulator(
+        config, tmp_path, keep_driver, duration_s=1.0,
+        settled=(lambda emulator: emulator.state == "disabled", "the runtime's deactivate received"))
     assert result.fault is None and result.stop_reason == "duration"
-    assert not any(driver.errors.values()) and not any(emulator.node.checker.errors.values())
-    truth_x = np.array(emulator_log.series("/plant/truth", "x"))
-    samples_read(read_run(path).series("/crane/measurement"), truth_x, config)
+    assert not any(drivers[0].errors.values()) and not any(emulator.node.checker.errors.values())
+    truth_x = np.array(emulator.log.series("/plant/truth", "x"))
+    samples_read(run.series("/crane/measurement"), truth_x, config)
     assert truth_x[-1, 4] > 0.05  # the slew moved toward its 0.593 rad
 
 

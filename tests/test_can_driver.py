@@ -272,10 +272,12 @@ def test_the_emulator_counts_and_ignores_every_bad_frame(tmp_path):
 # --- the closed loop's failures: the runtime's fault path ---------------------------------------
 
 
-def run_with_emulator(config, tmp_path, during, duration_s=30.0):
+def run_with_emulator(config, tmp_path, during, duration_s=30.0, settled=None):
     """The control loop against the emulator in one event loop, `during(loop, emulator)` beside it.
 
-    Returns the run's result, its log (read back) and the emulator with its recorded log.
+    `settled`, a (predicate on the emulator, what it means) pair, is awaited after the run and
+    before the emulator stops. Returns the run's result, its log (read back) and the emulator
+    with its recorded log.
     """
     path = tmp_path / "run.mcap"
     emulator_log = RecordingLog()
@@ -289,6 +291,8 @@ def run_with_emulator(config, tmp_path, during, duration_s=30.0):
             result = await loop.run(duration_s)
             side.cancel()  # done, unless the run ended before it came to act
             await asyncio.gather(side, return_exceptions=True)
+        if settled is not None:
+            await eventually(lambda: settled[0](emulator), settled[1])
         emulator.stop()
         await serving
         return result
