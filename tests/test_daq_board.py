@@ -306,7 +306,14 @@ def test_emulate_board_serves_a_pty_until_a_signal_and_zeroes_its_outputs(tmp_pa
     async def talk():
         async with open_card(path) as card:
             await card.write_analog([0, 1], [2.0, -1.0])
-            return await card.read_write([], [])
+            first = await card.read_write([], [])
+            sample = first
+            # Until the board has sampled (and logged) at least once with those outputs applied.
+            for _ in range(100_000):  # a bound, not a timing: the board's clock moves on by itself
+                if sample.sample_count >= first.sample_count + 2:
+                    return sample
+                sample = await card.read_write([], [])
+            raise AssertionError("the board's sample counter never advanced")
 
     sample = run(talk())
     assert sample.counts[2] == 9000  # the cable: L = 0.45 m at 20000 counts/m
