@@ -29,8 +29,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.linalg.blas import dger
 
 from controller.fuzzy import FuzzyBasis
 
@@ -83,15 +83,16 @@ class AdaptiveFuzzyController:
         self._robust_gain = np.linalg.inv(d.R) / (2.0 * one_minus_kg)  # (44)
         self._vartheta_scale = 1.0 / (2.0 * d.nu * one_minus_kg)  # (46)
         self._switch_scale = 1.0 / one_minus_kg  # (45)
-        self._lower = d.G_lower.ravel()
-        self._upper = d.G_upper.ravel()
+        self._lower = np.ascontiguousarray(d.G_lower, dtype=float).ravel()
+        self._upper = np.ascontiguousarray(d.G_upper, dtype=float).ravel()
         self._vartheta_rate = d.Gamma / (2.0 * d.nu)  # (48)
-        self._rates = np.empty(12)
-        self._rates_f = self._rates[:4]
-        self._rates_g = self._rates[4:].reshape(4, 2)
         self._estimates = np.empty(12)
         self.F_hat = self._estimates[:4]
         self.G_hat = self._estimates[4:].reshape(4, 2)
+        # One throwaway step compiles the kernels (or loads them from numba's cache, some
+        # 0.2 s) here rather than in a real-time loop's first tick.
+        self.reset()
+        self.step(np.zeros(8), np.zeros(8), np.zeros(4), 0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -100,8 +101,6 @@ class AdaptiveFuzzyController:
         self._W = np.empty((12, n))
         self._W[:4] = self.initial.theta_f[:, None]
         self._W[4:] = self.initial.G_hat.reshape(8, 1)
-        self._W_transposed = self._W.T  # Fortran-ordered view, so BLAS updates W in place
-        self._measure_headroom()
         self.vartheta = np.array(self.initial.vartheta, dtype=float)
         # u_h + u_d = -(R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))) s: one matrix,
         # kept in step with vartheta, so (44) and (46) cost one product per tick.
@@ -130,84 +129,97 @@ class AdaptiveFuzzyController:
     def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
         """The control u (2,) for the estimated state x (8,), then adapt over dt seconds."""
         d = self.design
-        xi = self.basis(x)
-        np.dot(self._W, xi, out=self._estimates)  # F_hat, G_hat: (35)-(36)
-
-        s_and_Ke = self._s_and_Ke @ (x - x_d)
-        s = s_and_Ke[:4]
-        v0 = xdd_d - self.F_hat - s_and_Ke[4:]
-        switch = np.sign(s) if d.boundary_layer == 0.0 else np.clip(s / d.boundary_layer, -1.0, 1.0)
-        u_s = -self._switch_scale * (d.kappa_f + d.kappa_g * np.abs(v0)) * switch  # (45)
-        u_h_plus_u_d = -(self._robust_matrix @ s)  # (44) + (46)
-        u = _left_pseudo_inverse_apply(self.G_hat, v0 + u_h_plus_u_d + u_s)  # (41)
-
-        step = np.multiply.outer(self._vartheta_rate @ s * dt, s)  # (48)
-        self.vartheta += step
-        self._robust_matrix += self._vartheta_scale * step
-        self._adapt(xi, s, u, dt)
+        u = np.empty(2)
+        _step(self._W, self.basis(x), x, x_d, xdd_d, dt, self._s_and_Ke, self._robust_matrix,
+              self.vartheta, self._vartheta_rate, self._switch_scale, self._vartheta_scale,
+              d.kappa_f, d.kappa_g, d.boundary_layer, d.gamma_f, d.gamma_g, d.alpha_f, d.sigma_f,
+              self._lower, self._upper, d.sigma_g, self._estimates, u)
         return u
 
-    def _adapt(self, xi: np.ndarray, s: np.ndarray, u: np.ndarray, dt: float) -> None:
-        """One Euler step of (49)-(50) with the projections (62)-(63)."""
-        d = self.design
-        rates = self._rates
-        np.multiply(s, d.gamma_f * dt, out=self._rates_f)
-        np.multiply.outer(s * (d.gamma_g * dt), u, out=self._rates_g)
 
-        theta_f = self._W[:4].ravel()
-        norm_sq = float(theta_f @ theta_f)
-        outward = float(s @ self.F_hat)  # Theta_f . (Xi_f^T s): > 0 moves away from the origin
-        if norm_sq >= d.alpha_f and outward > 0.0:
-            shrink = (norm_sq - d.alpha_f) / (d.sigma_f * norm_sq) * outward
-            self._W[:4] *= 1.0 - d.gamma_f * dt * shrink  # (62), the radial part
+@numba.njit(cache=True)
+def _step(W, xi, x, x_d, xdd_d, dt, s_and_Ke, robust_matrix, vartheta, vartheta_rate,
+          switch_scale, vartheta_scale, kappa_f, kappa_g, boundary_layer, gamma_f, gamma_g,
+          alpha_f, sigma_f, lower, upper, sigma_g, estimates, u):
+    """One tick of the law, compiled: (35)-(36), (41), (44)-(46) into u, then one Euler step of
+    (48)-(50) with (62)-(63), updating W, vartheta and robust_matrix in place.
 
-        # (63) can only act on a row of Theta_g with a rule outside [b, c]. Scanning all N rules
-        # of every row each tick is the costliest part of a step, so each row keeps a headroom:
-        # its distance to [b, c]'s nearer edge at the last scan, less the most the updates since
-        # could have moved any rule (|rate| * max xi per step). Only a spent headroom rescans.
-        self._headroom -= np.abs(self._rates_g.ravel()) * xi.max()
-        rescan = self._headroom.min() < 0.0
-        if rescan:
-            self._project_g(xi)
-        dger(1.0, xi, rates, a=self._W_transposed, overwrite_a=1)  # W += rates xi^T: (49), (50)
-        if rescan:
-            self._measure_headroom()
+    estimates receives [F_hat, G_hat row by row]; the 4-vector arithmetic is written out in
+    loops, which compiled code runs faster than any array expression.
+    """
+    np.dot(W, xi, estimates)  # F_hat, G_hat: (35)-(36)
+    s_and_Ke_e = s_and_Ke @ (x - x_d)
+    s = s_and_Ke_e[:4]
+    v = np.empty(4)  # the bracket of (41)
+    for q in range(4):
+        v0 = xdd_d[q] - estimates[q] - s_and_Ke_e[4 + q]
+        if boundary_layer == 0.0:
+            switch = np.sign(s[q])
+        else:
+            switch = min(1.0, max(-1.0, s[q] / boundary_layer))
+        u_s = -switch_scale * (kappa_f + kappa_g * abs(v0)) * switch  # (45)
+        u_h_plus_u_d = 0.0  # (44) + (46)
+        for k in range(4):
+            u_h_plus_u_d -= robust_matrix[q, k] * s[k]
+        v[q] = v0 + u_h_plus_u_d + u_s
+    _left_pseudo_inverse_apply(estimates[4:].reshape(4, 2), v, u)  # (41)
 
-    def _project_g(self, xi: np.ndarray) -> None:
-        """(63) for the rows of Theta_g that have rules outside [b, c] and step further out.
+    for q in range(4):  # (48), and the robust matrix kept in step with vartheta
+        growth = 0.0
+        for k in range(4):
+            growth += vartheta_rate[q, k] * s[k]
+        for k in range(4):
+            step = growth * dt * s[k]
+            vartheta[q, k] += step
+            robust_matrix[q, k] += vartheta_scale * step
 
-        Those rows take their step here, fading to zero at the margin sigma_g, and leave the
-        plain rank-1 update to the others.
-        """
-        d = self.design
-        theta_g = self._W[4:]
-        rates = self._rates[4:]
-        highest, lowest = theta_g.max(axis=1), theta_g.min(axis=1)
-        for row in range(8):
-            theta, rate = theta_g[row], rates[row]
-            if rate > 0.0 and highest[row] > self._upper[row]:
-                scale = np.minimum(1.0, 1.0 + (self._upper[row] - theta) / d.sigma_g)
-            elif rate < 0.0 and lowest[row] < self._lower[row]:
-                scale = np.minimum(1.0, 1.0 + (theta - self._lower[row]) / d.sigma_g)
-            else:
-                continue
-            theta += rate * scale * xi
-            rates[row] = 0.0
+    norm_sq = 0.0  # ||Theta_f||^2
+    for q in range(4):
+        norm_sq += np.dot(W[q], W[q])
+    outward = 0.0  # Theta_f . (Xi_f^T s): > 0 moves away from the origin
+    for q in range(4):
+        outward += s[q] * estimates[q]
+    keep = 1.0
+    if norm_sq >= alpha_f and outward > 0.0:  # (62), the radial part
+        keep -= gamma_f * dt * (norm_sq - alpha_f) / (sigma_f * norm_sq) * outward
+    n = xi.size
+    for q in range(4):  # (49)
+        rate = s[q] * gamma_f * dt
+        for j in range(n):
+            W[q, j] = W[q, j] * keep + rate * xi[j]
+    # (50) with (63): a rule outside [b, c] that would step further out moves less, fading to
+    # no step at the margin sigma_g (and back inside beyond it).
+    for row in range(8):
+        rate = s[row // 2] * (gamma_g * dt) * u[row % 2]
+        high, low = upper[row], lower[row]
+        theta = W[4 + row]
+        for j in range(n):
+            value = theta[j]
+            factor = 1.0
+            if rate > 0.0 and value > high:
+                factor = min(1.0, 1.0 + (high - value) / sigma_g)
+            elif rate < 0.0 and value < low:
+                factor = min(1.0, 1.0 + (value - low) / sigma_g)
+            theta[j] = value + rate * factor * xi[j]
 
-    def _measure_headroom(self) -> None:
-        theta_g = self._W[4:]
-        self._headroom = np.minimum(self._upper - theta_g.max(axis=1), theta_g.min(axis=1) - self._lower)
 
-
-def _left_pseudo_inverse_apply(G: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """G^+ v for a 4x2 G of full column rank: (G^T G)^-1 G^T v, in closed form.
+@numba.njit(cache=True)
+def _left_pseudo_inverse_apply(G, v, out):
+    """out = G^+ v for a 4x2 G of full column rank: (G^T G)^-1 G^T v, in closed form.
 
     A rank-deficient G_hat gives a non-finite u, which the safety layer turns into a fault;
     the projection (63) is there to keep that from happening.
     """
-    (a, b), (_, c) = (G.T @ G).tolist()
-    p, q = (v @ G).tolist()
+    a = b = c = p = q = 0.0
+    for k in range(4):
+        a += G[k, 0] * G[k, 0]
+        b += G[k, 0] * G[k, 1]
+        c += G[k, 1] * G[k, 1]
+        p += G[k, 0] * v[k]
+        q += G[k, 1] * v[k]
     det = a * c - b * b
     if det <= 1e-12 * a * c or det == 0.0:
-        return np.array([np.nan, np.nan])
-    return np.array([(c * p - b * q) / det, (a * q - b * p) / det])
+        out[0] = out[1] = np.nan
+    else:
+        out[0] = (c * p - b * q) / det
+        out[1] = (a * q - b * p) / det

@@ -16,9 +16,11 @@ N = 1250 rules cheap enough for a 1 kHz loop.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numba
 import numpy as np
 
 # Below these, the product of membership totals (or one input's total) is too close to
@@ -49,53 +51,62 @@ class FuzzyBasis:
             raise ValueError("a fuzzy basis needs at least one input with two or more sets")
         sizes = [len(s.centres) for s in self.sets]
         self.n_rules = int(np.prod(sizes))
-        # All inputs' sets side by side, so one pass of numpy evaluates every membership:
-        # mu = exp(-(x_i - c)^2 / w^2) = exp((x_i - c)^2 * (-1 / w^2)).
+        # All inputs' sets side by side, input after input: mu = exp((x_i - c)^2 * (-1 / w^2)).
         self._inputs = np.concatenate([np.full(n, s.input_index) for n, s in zip(sizes, self.sets)])
-        self._centres = np.concatenate([s.centres for s in self.sets])
-        self._neg_inv_w2 = -1.0 / np.concatenate([s.widths for s in self.sets]) ** 2
-        self._starts = np.cumsum([0] + sizes[:-1])
+        self._centres = np.concatenate([s.centres for s in self.sets]).astype(float)
+        self._neg_inv_w2 = -1.0 / np.concatenate([s.widths for s in self.sets]).astype(float) ** 2
+        self._sizes = np.array(sizes)
         self._mu = np.empty(len(self._centres))
-        segments = [self._mu[a: a + n] for a, n in zip(self._starts, sizes)]
-        # The Kronecker product is built in place, one input at a time: each stage is a column
-        # of the next input's memberships times the row of all products so far, so the inner
-        # loop runs along the long row. Rule j's set indices: the first input's varies fastest.
-        self._first = segments[0]
-        self._stages = []
-        products = segments[0]
-        for memberships in segments[1:]:
-            out = np.empty((len(memberships), len(products)))
-            self._stages.append((memberships.reshape(-1, 1), products, out))
-            products = out.reshape(-1)
-        self._xi = products
+        self._xi = np.empty(self.n_rules)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """xi(x), an N-vector of non-negative weights summing to 1.
 
         Returns a buffer owned by the basis, overwritten on the next call: copy it to keep it.
         """
-        mu = self._mu
-        np.subtract(x[self._inputs], self._centres, out=mu)
-        np.square(mu, out=mu)
-        np.multiply(mu, self._neg_inv_w2, out=mu)
-        np.exp(mu, out=mu)
-        totals = np.add.reduceat(mu, self._starts)
-        normaliser = float(totals.prod())  # prod_i sum_k mu_ik, the denominator of (34)
-        if normaliser < _TINY:
-            normaliser = self._nearest_set_fallback(x, totals)
-        self._first *= 1.0 / normaliser
-        for memberships, products, out in self._stages:
-            np.multiply(memberships, products, out=out)
+        evaluate_basis(x, self._inputs, self._centres, self._neg_inv_w2, self._sizes, self._mu,
+                       self._xi)
         return self._xi
 
-    def _nearest_set_fallback(self, x: np.ndarray, totals: np.ndarray) -> float:
-        """Far from every set of an input its memberships underflow and (34) nears 0/0.
 
-        Each such input's nearest set takes the whole weight, the limit of (34) as x runs away.
-        """
-        for start, total, s in zip(self._starts, totals, self.sets):
+@numba.njit(cache=True)
+def evaluate_basis(x, inputs, centres, neg_inv_w2, sizes, mu, xi):
+    """(34) into xi, the inputs' memberships into mu; compiled, as it runs every tick.
+
+    Far from every set of an input its memberships underflow and (34) nears 0/0; each such
+    input's nearest set then takes the whole weight, the limit of (34) as x runs away.
+    """
+    for k in range(centres.size):
+        z = x[inputs[k]] - centres[k]
+        mu[k] = math.exp(z * z * neg_inv_w2[k])
+    normaliser = 1.0  # prod_i sum_k mu_ik, the denominator of (34)
+    start = 0
+    for n in sizes:
+        normaliser *= mu[start: start + n].sum()
+        start += n
+    if normaliser < _TINY:
+        normaliser = 1.0
+        start = 0
+        for n in sizes:
+            total = mu[start: start + n].sum()
             if total < _TINY_PER_INPUT:
-                memberships = self._mu[start: start + len(s.centres)]
-                memberships[:] = 0.0
-                memberships[np.argmin(np.abs(x[s.input_index] - s.centres))] = 1.0
-        return float(np.add.reduceat(self._mu, self._starts).prod())
+                distances = np.abs(x[inputs[start]] - centres[start: start + n])
+                mu[start: start + n] = 0.0
+                mu[start + np.argmin(distances)] = 1.0
+                total = 1.0
+            normaliser *= total
+            start += n
+    # The Kronecker product, built in place one input at a time: block m of the next stage is
+    # that input's m-th membership times all products so far (block 0 last, as it is their
+    # source). Rule j's set indices: the first input's varies fastest.
+    length = sizes[0]
+    for k in range(length):
+        xi[k] = mu[k] / normaliser
+    start = length
+    for n in sizes[1:]:
+        for m in range(n - 1, -1, -1):
+            weight = mu[start + m]
+            for j in range(length):
+                xi[m * length + j] = weight * xi[j]
+        start += n
+        length *= n

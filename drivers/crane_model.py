@@ -11,14 +11,17 @@ only the LQR baseline is designed on its linearisation, wired up in `hil/`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
+import numba
 import numpy as np
 
 
-@dataclass(frozen=True)
-class CraneParameters:
-    """Physical constants of the rig, Section IV (symbols as in eqs (16)-(26))."""
+class CraneParameters(NamedTuple):
+    """Physical constants of the rig, Section IV (symbols as in eqs (16)-(26)).
+
+    A named tuple, so that the compiled plant step reads the fields by name too.
+    """
 
     K_mx: float  # trolley servo acceleration gain, m/s^2/V
     K_mr: float  # slew servo acceleration gain, rad/s^2/V
@@ -29,12 +32,14 @@ class CraneParameters:
     L: float  # cable length, m (fixed during control, Assumption 2)
 
 
+@numba.njit(cache=True)
 def drift_and_gain(p: CraneParameters, x1: float, x3: float, x7: float):
     """f_q and the non-zero g_qr of eqs (23)-(25), as plain floats.
 
     Returns (f1, f2, f3, f4, g11, g21, g22, g32, g42); g12 = g31 = g41 = 0. Only x1, x3 and x7
     appear: the crane's drift and input gains depend on the trolley position and the two swing
-    angles, not on the slew angle or any rate.
+    angles, not on the slew angle or any rate. Compiled, as the plant's RK4 calls it four times
+    a step; it is called from Python just the same.
     """
     D = 1.0 + p.M_r * x1 * x1
     mrg = p.m_r * p.g

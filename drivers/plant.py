@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from drivers.crane_model import CraneParameters, drift_and_gain
@@ -128,25 +129,30 @@ class SimulatedCrane:
         self.config = config
         self._parameters = config.parameters
         self.reset()
+        # Compile the step (or load it from numba's cache) now, not in a real-time loop's tick.
+        rk4_step(self.x.copy(), self._u, self._w, self._parameters, config.step)
 
     def reset(self) -> None:
         c = self.config
         self.t = 0.0
         self._steps = 0
-        self.x = [float(v) for v in c.initial_state]
+        self.x = np.array(c.initial_state, dtype=float)
         self.voltages = [0.0, 0.0]
+        self._u = np.zeros(2)
         self._history = DelayedPositions(c.tau, c.step)
         self._waves = WaveTable(c.delay_gains, c.disturbances, c.step)
         self._rng = np.random.default_rng(c.seed)
         self._store_history()
         self._w_now = self._exogenous(0)
+        self._w = np.zeros((3, 4))  # the exogenous terms at t, t + h/2 and t + h of a step
 
     def _store_history(self) -> None:
-        self._history.push(self.x[0::2])
+        self._history.push(self.x[0::2].tolist())
 
     def apply(self, voltages) -> None:
         """Set the motor voltages (V) held from now on: [trolley, slew]."""
         self.voltages = [float(voltages[0]), float(voltages[1])]
+        self._u[:] = self.voltages
 
     def advance_to(self, t: float) -> None:
         """Integrate up to time t (the last whole step at or before it; a remainder waits)."""
@@ -155,26 +161,19 @@ class SimulatedCrane:
             self._rk4_step()
 
     def _rk4_step(self) -> None:
-        h = self.config.step
-        x, k = self.x, self._steps
+        k = self._steps
         # Exogenous terms at t, t + h/2 (for k2 and k3) and t + h. With tau >= h the delayed
         # positions they read are in the history already, so t + h's serve the next step too.
-        w1 = self._w_now
-        w2 = self._exogenous(2 * k + 1)
-        w4 = self._exogenous(2 * k + 2)
-        self._w_now = w4
+        w = self._w
+        w[0] = self._w_now
+        w[1] = self._exogenous(2 * k + 1)
+        self._w_now = self._exogenous(2 * k + 2)
+        w[2] = self._w_now
         if self.config.disturbance_noise_std > 0.0:
-            noise = self._rng.normal(0.0, self.config.disturbance_noise_std, 4).tolist()
-            w1, w2, w4 = ([a + b for a, b in zip(w, noise)] for w in (w1, w2, w4))
-        half = 0.5 * h
-        k1 = self._derivative(x, w1)
-        k2 = self._derivative([a + half * b for a, b in zip(x, k1)], w2)
-        k3 = self._derivative([a + half * b for a, b in zip(x, k2)], w2)
-        k4 = self._derivative([a + h * b for a, b in zip(x, k3)], w4)
-        sixth = h / 6.0
-        self.x = [a + sixth * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+            w += self._rng.normal(0.0, self.config.disturbance_noise_std, 4)
+        rk4_step(self.x, self._u, w, self._parameters, self.config.step)
         self._steps += 1
-        self.t = self._steps * h
+        self.t = self._steps * self.config.step
         self._store_history()
 
     def _exogenous(self, half_steps: int) -> list[float]:
@@ -183,25 +182,14 @@ class SimulatedCrane:
         delayed = self._history.at(half_steps * 0.5 * self.config.step)
         return [waves[q] * delayed[q] + waves[4 + q] for q in range(4)]
 
-    def _derivative(self, x: list[float], w: list[float]) -> list[float]:
-        """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + w_q, w_q the exogenous terms (and noise)."""
-        u1, u2 = self.voltages
-        f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(self._parameters, x[0], x[2], x[6])
-        return [
-            x[1], f1 + g11 * u1 + w[0],
-            x[3], f2 + g21 * u1 + g22 * u2 + w[1],
-            x[5], f3 + g32 * u2 + w[2],
-            x[7], f4 + g42 * u2 + w[3],
-        ]
-
     def truth(self) -> np.ndarray:
         """The exact state, for logging and tests only."""
-        return np.array(self.x)
+        return self.x.copy()
 
     def encoder_counts(self) -> tuple[int, int, int, int, int]:
         """Counts on (trolley, slew, cable, in-plane swing, out-of-plane swing)."""
         cpu = self.config.counts_per_unit
-        x = self.x
+        x = self.x.tolist()
         positions = (x[0], x[4], self.config.parameters.L, x[2], x[6])
         return tuple([round(v * k) for v, k in zip(positions, cpu)])
 
@@ -209,4 +197,31 @@ class SimulatedCrane:
         """(trolley_min, trolley_max, slew_min, slew_max): a switch is pressed at or past its position."""
         lo_t, hi_t = self.config.trolley_switches
         lo_s, hi_s = self.config.slew_switches
-        return (self.x[0] <= lo_t, self.x[0] >= hi_t, self.x[4] <= lo_s, self.x[4] >= hi_s)
+        x1, x5 = float(self.x[0]), float(self.x[4])
+        return (x1 <= lo_t, x1 >= hi_t, x5 <= lo_s, x5 >= hi_s)
+
+
+@numba.njit(cache=True)
+def rk4_step(x, u, w, p, h):
+    """One classical RK4 step of eqs (22)-(26) over h, in place on x (8,), compiled.
+
+    u (2,) is held over the step; w (3, 4) holds the exogenous terms of the four subsystems
+    at t, t + h/2 and t + h.
+    """
+    k1 = _derivative(x, u, w[0], p)
+    k2 = _derivative(x + 0.5 * h * k1, u, w[1], p)
+    k3 = _derivative(x + 0.5 * h * k2, u, w[1], p)
+    k4 = _derivative(x + h * k3, u, w[2], p)
+    x += h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+
+
+@numba.njit(cache=True)
+def _derivative(x, u, w, p):
+    """x' of eqs (22)-(26): x_{2q}' = f_q + g_q u + w_q, w_q the exogenous terms (and noise)."""
+    f1, f2, f3, f4, g11, g21, g22, g32, g42 = drift_and_gain(p, x[0], x[2], x[6])
+    return np.array([
+        x[1], f1 + g11 * u[0] + w[0],
+        x[3], f2 + g21 * u[0] + g22 * u[1] + w[1],
+        x[5], f3 + g32 * u[1] + w[2],
+        x[7], f4 + g42 * u[1] + w[3],
+    ])

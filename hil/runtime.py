@@ -27,7 +27,7 @@ from hil.pacing import DriverPacer, LockstepPacer, SleepPacer, TimerPacer
 
 PACERS = {"lockstep": LockstepPacer, "timer": TimerPacer, "driver": DriverPacer, "sleep": SleepPacer}
 
-_PACKAGES = ("crane-hil", "numpy", "scipy", "mcap", "orjson", "pydantic", "python-can", "pyyaml")
+_PACKAGES = ("crane-hil", "numpy", "numba", "scipy", "mcap", "orjson", "pydantic", "python-can", "pyyaml")
 
 
 def versions() -> dict[str, str]:
