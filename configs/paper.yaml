@@ -12,6 +12,8 @@ runtime:                       # [project] the real-time loop (crane-hil run --r
                                # next sample; sleep: asyncio.sleep (coarse, for systems without timerfd)
   gap_limit_s: 0.05            # a longer gap between ticks is a fault (0 V, stop)
   overrun_warning_interval_s: 1.0
+  realtime_priority: 50        # SCHED_FIFO priority (1-99) of the loop's thread in real time, where the
+                               # OS permits it (root, CAP_SYS_NICE or an rtprio limit); null: normal
 
 driver:                        # [project] which backend; `crane-hil drivers` lists them
   name: sim                    # the simulated crane (drivers/sim.py)

@@ -22,8 +22,9 @@ Interpretations (the paper leaves these open; see docs/controller.md):
 - The adaptive laws are integrated by explicit Euler with the loop's measured dt.
 
 The estimates live in one (12, N) array, rows 0-3 Theta_f (theta_f1..4) and rows 4-11 Theta_g
-(theta_g11, g12, g21, ..., g42), so F_hat and G_hat come from one matrix-vector product and (49)
-and (50) are one rank-1 update. tests/oracle.py holds a per-equation version of the same law.
+(theta_g11, g12, g21, ..., g42), so F_hat and G_hat come from one matrix-vector product, and
+(49)-(50) with their projections are one pass over it, in a kernel compiled by numba.
+tests/oracle.py holds a per-equation version of the same law.
 """
 from __future__ import annotations
 

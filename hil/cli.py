@@ -159,6 +159,7 @@ def _run(args) -> int:
                   file=sys.stderr)
         if realtime and result.timing.ticks:
             print(result.timing.format(), file=sys.stderr)
+            print(f"scheduling: {outcome.scheduling}", file=sys.stderr)
         if outcome.dropped_messages:
             print(f"log: {outcome.dropped_messages} messages dropped (queue full)", file=sys.stderr)
         run = _read_log(log_path)

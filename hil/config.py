@@ -224,6 +224,7 @@ class RuntimeSection(_Strict):
     pacing: Literal["timer", "driver", "sleep"]
     gap_limit_s: Positive
     overrun_warning_interval_s: Positive
+    realtime_priority: Annotated[int, Field(ge=1, le=99)] | None
 
 
 class DriverSection(_Strict):

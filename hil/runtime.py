@@ -7,6 +7,7 @@ finished); a second SIGINT aborts the tick in progress, still with 0 V and the l
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import platform
 import signal
@@ -24,6 +25,8 @@ from hil.config import Config, resolved_yaml
 from hil.loop import ControlLoop, RunResult
 from hil.mcap_log import McapLog
 from hil.pacing import DriverPacer, LockstepPacer, SleepPacer, TimerPacer
+
+log = logging.getLogger("crane_hil.runtime")
 
 PACERS = {"lockstep": LockstepPacer, "timer": TimerPacer, "driver": DriverPacer, "sleep": SleepPacer}
 
@@ -62,6 +65,7 @@ class Run:
     result: RunResult
     log_path: Path | None
     dropped_messages: int
+    scheduling: str  # how the loop's thread was scheduled, e.g. "SCHED_FIFO priority 50"
 
 
 def run(config: Config, controller_kind: str | None = None, log_path: str | Path | None = None,
@@ -81,22 +85,22 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
                        gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),
                        log=log, overrun_warning_interval_s=config.runtime.overrun_warning_interval_s)
     try:
-        with _realtime_settings(realtime, log):
+        with _realtime_settings(realtime, log, config.runtime.realtime_priority) as scheduling:
             result = asyncio.run(_drive(loop, duration_s or config.duration_s, on_second,
                                         handle_signals))
         if log is not None:
-            log.add_metadata("timing", _timing_record(result))
+            log.add_metadata("timing", _timing_record(result, scheduling))
     finally:
         dropped = log.close() if log is not None else 0
-    return Run(result, Path(log_path) if log_path else None, dropped)
+    return Run(result, Path(log_path) if log_path else None, dropped, scheduling)
 
 
-def _timing_record(result: RunResult) -> dict[str, str]:
-    """The run's timing summary as a metadata record: ticks, missed, and each phase's
-    min/median/p99/max in seconds."""
+def _timing_record(result: RunResult, scheduling: str) -> dict[str, str]:
+    """The run's timing summary as a metadata record: ticks, missed, the scheduling, and each
+    phase's min/median/p99/max in seconds."""
     summary = result.timing.summary()
     record = {"ticks": str(summary["ticks"]), "missed": str(summary["missed"]),
-              "stop_reason": result.stop_reason}
+              "stop_reason": result.stop_reason, "scheduling": scheduling}
     for phase, stats in summary.items():
         if isinstance(stats, dict):
             for name, value in stats.items():
@@ -131,21 +135,27 @@ async def _drive(loop: ControlLoop, duration, on_second, handle_signals: bool) -
 
 
 @contextmanager
-def _realtime_settings(realtime: bool, log: McapLog | None):
-    """One BLAS thread always; in real time also a short GIL switch interval, and where there
-    are two cores or more, the loop on one of them and the log's writer process on the others.
+def _realtime_settings(realtime: bool, log: McapLog | None, priority: int | None):
+    """One BLAS thread always; in real time also a short GIL switch interval, the loop's thread
+    at SCHED_FIFO `priority` where permitted, and where there are two cores or more, the loop
+    on one of them and the log's writer process on the others. Yields how the loop is scheduled.
 
     The step's products are small, and a second OpenBLAS thread spinning on the other core made
     the rank-1 update four times slower. Any other thread (a bus library's receiver, the
     stderr log listener) may hold the GIL for up to the switch interval, 5 ms by default: longer
-    than a whole control period.
+    than a whole control period. SCHED_FIFO keeps kernel workers and every normal process off
+    the loop's core while a tick runs; the writer process, started before, stays normal.
     """
     interval = sys.getswitchinterval()
+    policy, policy_param = os.sched_getscheduler(0), os.sched_getparam(0)
     cpus = os.sched_getaffinity(0)
     pin = realtime and len(cpus) > 1
+    scheduling = "lockstep" if not realtime else "normal (realtime_priority: null)"
     with threadpool_limits(limits=1):
         if realtime:
             sys.setswitchinterval(0.00005)
+        if realtime and priority is not None:
+            scheduling = _raise_priority(priority)
         if pin:
             # Measured here: 35 missed deadlines in 10 s with the log on and both left to the
             # scheduler, 15 with them pinned apart, 11 with the log off.
@@ -154,8 +164,23 @@ def _realtime_settings(realtime: bool, log: McapLog | None):
                 log.keep_writer_on(cpus - {loop_cpu})
             os.sched_setaffinity(0, {loop_cpu})
         try:
-            yield
+            yield scheduling
         finally:
             sys.setswitchinterval(interval)
+            if scheduling.startswith("SCHED_FIFO"):
+                os.sched_setscheduler(0, policy, policy_param)
             if pin:
                 os.sched_setaffinity(0, cpus)
+
+
+def _raise_priority(priority: int) -> str:
+    """Put this thread at SCHED_FIFO `priority`; say how it is scheduled (a refusal is a warning,
+    not an error: the loop still runs, only with more missed deadlines)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as error:
+        log.warning("the loop runs at normal priority: SCHED_FIFO %d was refused (%s); run as "
+                    "root, give python CAP_SYS_NICE, or raise the rtprio limit "
+                    "(/etc/security/limits.conf)", priority, error.strerror)
+        return f"normal (SCHED_FIFO {priority} refused: {error.strerror})"
+    return f"SCHED_FIFO priority {priority}"

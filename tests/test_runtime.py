@@ -355,3 +355,42 @@ def test_run_implies_real_time_for_hardware_drivers():
     assert result.returncode == 1, result.stderr
     assert "FAULT" in result.stderr and "no encoder and status frames" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_realtime_run_records_its_scheduling_and_restores_it(paper_config, tmp_path):
+    """Where SCHED_FIFO is permitted the loop runs under it; either way the run says how it was
+    scheduled, in its result and in the log, and the thread leaves with the policy it came with."""
+    from hil import runtime
+
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    outcome = runtime.run(paper_config, log_path=tmp_path / "run.mcap", duration_s=0.2,
+                          realtime=True)
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
+    priority = paper_config.runtime.realtime_priority
+    assert outcome.scheduling in (f"SCHED_FIFO priority {priority}",
+                                  f"normal (SCHED_FIFO {priority} refused: Operation not permitted)")
+    assert read_run(outcome.log_path).metadata["timing"]["scheduling"] == outcome.scheduling
+
+
+def test_a_refused_realtime_priority_is_a_warning_and_the_loop_still_runs(paper_config,
+                                                                           monkeypatch, caplog):
+    from hil import runtime
+
+    def refuse(pid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    outcome = runtime.run(paper_config, duration_s=0.2, realtime=True)
+    assert outcome.result.stop_reason == "duration"
+    assert outcome.result.timing.ticks > 0
+    assert outcome.scheduling.startswith("normal (SCHED_FIFO 50 refused")
+    assert "CAP_SYS_NICE" in caplog.text
+
+
+def test_lockstep_runs_are_never_given_a_realtime_priority(paper_config, monkeypatch):
+    from hil import runtime
+
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *args: calls.append(args))
+    assert runtime.run(paper_config, duration_s=0.05).scheduling == "lockstep"
+    assert calls == []
