@@ -131,6 +131,7 @@ def _positive_float(text: str) -> float:
 
 def _run(args) -> int:
     from hil import runtime
+    from hil.mcap_log import LogError
     from hil.summary import format_summary, summarize
 
     config = _with_bus_flags(load_config(args.config), args)
@@ -139,7 +140,6 @@ def _run(args) -> int:
     duration = args.duration or config.duration_s
     with tempfile.TemporaryDirectory() as scratch, _stderr_logging():
         log_path = args.log or Path(scratch) / "run.mcap"
-        _check_writable(log_path)
         # Hardware only runs in real time: --realtime is implied for any driver but a simulation.
         realtime = args.realtime or not _driver_runs_lockstep(args.config, config)
         status = _Status(duration, realtime)
@@ -150,6 +150,8 @@ def _run(args) -> int:
             raise ConfigError(f"{args.config}: driver.options: {error}") from None
         except LookupError as error:
             raise ConfigError(f"{args.config}: driver.name: {error}") from None
+        except LogError as error:
+            raise _InputError(f"--log: {error}") from None
         status.finish()
         result = outcome.result
         if result.fault:
@@ -275,11 +277,6 @@ def _print_riccati(config, kind: str) -> None:
                         for q, v in enumerate(eigenvalues))
     print(f"P ({config.adaptive_fuzzy.P}): largest eigenvalue of (47)'s left side per block: {verdict}",
           file=sys.stderr)
-
-
-def _check_writable(path: Path) -> None:
-    if not path.parent.exists():
-        raise _InputError(f"--log {path}: directory {path.parent} does not exist")
 
 
 def _read_log(path: Path):

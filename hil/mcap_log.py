@@ -20,6 +20,7 @@ docs/log-schema.md); the writer and reader need no change.
 from __future__ import annotations
 
 import os
+import select
 import signal
 import struct
 import subprocess
@@ -323,6 +324,9 @@ TOPICS: dict[str, dict] = {
 # kind (u8), topic index or 0 (u8), t (f64), payload length (u32), payload.
 _FRAME = struct.Struct("<BBdI")
 _MESSAGE, _METADATA, _DROPS = 0, 1, 2
+# The writer process says it has the file open with one byte on its stdout.
+_WRITER_READY = b"R"
+_WRITER_START_TIMEOUT_S = 60.0
 _TOPIC_NAMES = tuple(sorted(TOPICS))
 _TOPIC_INDEX = {name: index for index, name in enumerate(_TOPIC_NAMES)}
 
@@ -436,13 +440,19 @@ class McapLog:
             self._file_writer = None
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "hil.mcap_log", os.fspath(path)],
-                stdin=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                start_new_session=True)
+            self._await_writer()
             self._pipe = self._process.stdin.fileno()
             os.set_blocking(self._pipe, False)
             _grow_pipe(self._pipe)
         else:
             self._process = None
-            self._file_writer = _FileWriter(path)
+            try:
+                self._file_writer = _FileWriter(path)
+            except OSError as error:
+                raise LogError(f"could not write the run log {path}: "
+                               f"{error.strerror or error}") from None
         for name, data in records.items():
             self.add_metadata(name, data)
 
@@ -520,13 +530,33 @@ class McapLog:
             self._process.stdin.close()
         except OSError as error:
             self._error = self._error or repr(error)
+        self._raise_if_writer_failed()
+        return self.dropped
+
+    def _await_writer(self) -> None:
+        """Wait until the writer process has started and written the file's header, so that
+        its start-up (an interpreter and its imports) is over before the caller's first tick and
+        a file that cannot be written is refused here, before anything runs."""
+        ready, _, _ = select.select([self._process.stdout], [], [], _WRITER_START_TIMEOUT_S)
+        signal_byte = self._process.stdout.read(1) if ready else b""
+        self._process.stdout.close()
+        if signal_byte == _WRITER_READY:
+            return
+        self._closed = True
+        if not ready:
+            self._process.kill()
+            self._error = f"the writer process did not start in {_WRITER_START_TIMEOUT_S:g} s"
+        self._process.stdin.close()
+        self._raise_if_writer_failed()
+
+    def _raise_if_writer_failed(self) -> None:
+        """Wait for the writer process to end; raise LogError with its last word if it failed."""
         stderr = self._process.stderr.read()
         self._process.stderr.close()
         if self._process.wait() != 0:
             reason = stderr.decode(errors="replace").strip().splitlines()
             raise LogError(f"could not write the run log {self._destination}: "
                            f"{reason[-1] if reason else self._error or 'writer process failed'}")
-        return self.dropped
 
     def _check_open(self) -> None:
         if self._closed:
@@ -571,6 +601,8 @@ def _writer_process(path: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     writer = _FileWriter(path)
+    sys.stdout.buffer.write(_WRITER_READY)
+    sys.stdout.buffer.close()
     dropped: Counter[str] = Counter()
     stream = sys.stdin.buffer
     while header := stream.read(_FRAME.size):
@@ -700,4 +732,7 @@ def _to_columns(messages: list[dict]) -> dict[str, np.ndarray]:
 
 
 if __name__ == "__main__":
-    _writer_process(sys.argv[1])
+    try:
+        _writer_process(sys.argv[1])
+    except OSError as error:  # the caller's LogError quotes this last line of stderr
+        sys.exit(error.strerror or str(error))

@@ -75,16 +75,17 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
     kind = controller_kind or config.controller
     pacing = config.runtime.pacing if realtime else "lockstep"
     driver = build.driver(config, realtime=realtime)
-    period = config.control_period_s
-    pacer = PACERS[pacing](period)
+    controller = build.controller(config, kind)
+    pacer = PACERS[pacing](config.control_period_s)
     # Lockstep has no deadline to protect: it writes the log itself and loses nothing.
     log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), background=realtime)
            if log_path else None)
-    loop = ControlLoop(driver, build.sensing(config), build.reference(config),
-                       build.controller(config, kind), build.safety(config), pacer,
-                       gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),
-                       log=log, overrun_warning_interval_s=config.runtime.overrun_warning_interval_s)
     try:
+        loop = ControlLoop(driver, build.sensing(config), build.reference(config), controller,
+                           build.safety(config), pacer,
+                           gap_limit_s=config.runtime.gap_limit_s if realtime else float("inf"),
+                           log=log,
+                           overrun_warning_interval_s=config.runtime.overrun_warning_interval_s)
         with _realtime_settings(realtime, log, config.runtime.realtime_priority) as scheduling:
             result = asyncio.run(_drive(loop, duration_s or config.duration_s, on_second,
                                         handle_signals))

@@ -151,10 +151,14 @@ def test_summary_of_a_file_that_is_not_mcap(tmp_path):
     assert_input_error(cli("summary", tmp_path / "missing.mcap"), "no such file")
 
 
-def test_log_in_a_missing_directory(tmp_path):
-    path = tmp_path / "no" / "such" / "run.mcap"
-    assert_input_error(cli("run", PAPER_YAML, "--log", path, "--duration", 0.1), "--log", "does not exist")
-    assert not path.parent.exists()
+@pytest.mark.parametrize("mode", [[], ["--realtime"]], ids=["lockstep", "realtime"])
+def test_a_log_that_cannot_be_written_is_refused_before_the_run(tmp_path, mode):
+    missing = tmp_path / "no" / "such" / "run.mcap"
+    assert_input_error(cli("run", PAPER_YAML, "--log", missing, "--duration", 0.1, *mode),
+                       "--log", str(missing), "No such file or directory")
+    assert not missing.parent.exists()
+    assert_input_error(cli("run", PAPER_YAML, "--log", "/dev/full", "--duration", 0.1, *mode),
+                       "--log", "/dev/full", "No space left on device")
 
 
 # --- the fault path ----------------------------------------------------------------------------

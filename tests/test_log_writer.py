@@ -220,13 +220,21 @@ def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
             assert len(read_t) >= np.count_nonzero(np.round(times(n) * 1e9) <= last_time), cut
 
 
-def test_a_failing_disk_is_raised_by_close_and_later_writes_are_dropped():
-    log = McapLog("/dev/full")  # every write fails: No space left on device
-    log._process.wait(timeout=60)  # the writer fails on the file's header and ends
+def test_a_destination_that_cannot_be_written_is_refused_before_anything_runs(tmp_path):
+    with pytest.raises(LogError, match="No space left on device"):
+        McapLog("/dev/full")  # the writer fails on the file's header
+    with pytest.raises(LogError, match="no-such-directory"):
+        McapLog(tmp_path / "no-such-directory" / "run.mcap")
+
+
+def test_a_writer_lost_mid_run_is_raised_by_close_and_later_writes_are_dropped(tmp_path):
+    log = McapLog(tmp_path / "run.mcap")
+    log._process.kill()
+    log._process.wait(timeout=60)
     for k in range(1000):  # enough for a hand-over to meet the closed pipe
         log.write("/plant/truth", k * PERIOD, truth(k * PERIOD))
     assert log.dropped > 0
-    with pytest.raises(LogError, match="No space left on device"):
+    with pytest.raises(LogError, match="the writer process stopped"):
         log.close()
     assert log.close() == log.dropped  # once raised, closing again only reports
 
