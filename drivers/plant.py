@@ -29,35 +29,31 @@ class Wave:
     wave: str = "sin"  # "sin" or "cos"
     decay: float = 0.0
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
-        carrier = np.sin(self.omega * t) if self.wave == "sin" else np.cos(self.omega * t)
-        return self.amplitude * carrier * np.exp(-self.decay * t)
+
+class Waves:
+    """h_1..h_4 and d_1..d_4 at any time, evaluated by a compiled kernel in a fraction of a
+    microsecond: nothing is tabulated ahead, so no step pays for the steps to come."""
+
+    def __init__(self, delay_gains: Sequence[Wave], disturbances: Sequence[Wave]):
+        waves = tuple(delay_gains) + tuple(disturbances)
+        self._parameters = np.array([[w.amplitude, w.omega, w.wave == "cos", w.decay]
+                                     for w in waves])
+        self._values = np.empty(len(waves))
+
+    def at(self, t: float) -> list[float]:
+        """[h_1..h_4, d_1..d_4] at t."""
+        evaluate_waves(self._parameters, t, self._values)
+        return self._values.tolist()
 
 
-class WaveTable:
-    """h_q(t) and d_q(t) on the grid of RK4 stage times, t = i h/2, a block at a time.
-
-    RK4 needs the eight waves at t, t + h/2 and t + h of every step; tabulating them with
-    numpy costs a fraction of evaluating 24 sines and exponentials per step in Python.
-    """
-
-    _BLOCK = 4096
-
-    def __init__(self, delay_gains: Sequence[Wave], disturbances: Sequence[Wave], step: float):
-        self._waves = tuple(delay_gains) + tuple(disturbances)
-        self._half_step = 0.5 * step
-        self._first = 0
-        self._rows: list[list[float]] = []
-
-    def at(self, i: int) -> list[float]:
-        """[h_1..h_4, d_1..d_4] at t = i h/2."""
-        offset = i - self._first
-        if not 0 <= offset < len(self._rows):
-            self._first = i
-            t = (i + np.arange(self._BLOCK)) * self._half_step
-            self._rows = np.column_stack([wave(t) for wave in self._waves]).tolist()
-            offset = 0
-        return self._rows[offset]
+@numba.njit(cache=True)
+def evaluate_waves(parameters, t, out):
+    """out[i] = a_i * (cos if cosine_i else sin)(omega_i t) * exp(-decay_i t), one row of
+    parameters = (a, omega, cosine, decay) per wave."""
+    for i in range(parameters.shape[0]):
+        amplitude, omega, cosine, decay = parameters[i]
+        carrier = math.cos(omega * t) if cosine else math.sin(omega * t)
+        out[i] = amplitude * carrier * math.exp(-decay * t)
 
 
 class DelayedPositions:
@@ -140,7 +136,7 @@ class SimulatedCrane:
         self.voltages = [0.0, 0.0]
         self._u = np.zeros(2)
         self._history = DelayedPositions(c.tau, c.step)
-        self._waves = WaveTable(c.delay_gains, c.disturbances, c.step)
+        self._waves = Waves(c.delay_gains, c.disturbances)
         self._rng = np.random.default_rng(c.seed)
         self._store_history()
         self._w_now = self._exogenous(0)
@@ -178,8 +174,9 @@ class SimulatedCrane:
 
     def _exogenous(self, half_steps: int) -> list[float]:
         """h_q(t) x_{2q-1}(t - tau_q) + d_q(t), q = 1..4, at t = half_steps * h/2."""
-        waves = self._waves.at(half_steps)
-        delayed = self._history.at(half_steps * 0.5 * self.config.step)
+        t = half_steps * 0.5 * self.config.step
+        waves = self._waves.at(t)
+        delayed = self._history.at(t)
         return [waves[q] * delayed[q] + waves[4 + q] for q in range(4)]
 
     def truth(self) -> np.ndarray:

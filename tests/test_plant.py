@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.plant import DelayedPositions, SimulatedCrane, Wave, WaveTable
+from drivers.plant import DelayedPositions, SimulatedCrane, Wave, Waves
 from hil.build import counts_per_unit, plant_config
 
 STEP = 1e-3
@@ -97,16 +97,15 @@ def test_ring_buffer_keeps_enough_history_on_long_runs(taus):
         assert lines.at((n - 1) * STEP)[q] == pytest.approx((q + 1) * ((n - 1) * STEP - tau), abs=1e-9)
 
 
-def test_wave_table_matches_the_waves_across_blocks():
+def test_the_waves_are_the_papers_formula_at_any_time():
     h = [Wave(0.01, 1.0, "sin"), Wave(0.01, 1.0, "cos"), Wave(0.5, 0.0, "cos"), Wave(0.0)]
     d = [Wave(0.1, 1.0, "sin", 0.2), Wave(0.1, 1.0, "cos", 0.2), Wave(0.1, 2.0, "sin"), Wave(0.0)]
-    table = WaveTable(h, d, STEP)
-    for i in (0, 1, 4095, 4096, 4097, 9000, 3):  # across block boundaries, and back
-        t = i * STEP / 2
+    waves = Waves(h, d)
+    for t in (0.0, 0.0005, 2.0475, 2.048, 4.5, 25.0, 0.0015):  # in any order
         expected = [0.01 * math.sin(t), 0.01 * math.cos(t), 0.5, 0.0,
                     0.1 * math.sin(t) * math.exp(-0.2 * t), 0.1 * math.cos(t) * math.exp(-0.2 * t),
                     0.1 * math.sin(2 * t), 0.0]
-        np.testing.assert_allclose(table.at(i), expected, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(waves.at(t), expected, rtol=1e-12, atol=1e-15)
 
 
 # --- SimulatedCrane -----------------------------------------------------------------------------
