@@ -28,7 +28,7 @@ import sys
 from collections import Counter
 from dataclasses import dataclass
 from os import PathLike
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
 import orjson
@@ -408,9 +408,9 @@ class McapLog:
     metadata record ``log_stats`` holds the counts.
 
     A caller with no deadline, such as a lockstep simulation or a script
-    converting data, should pass ``background=False``: ``write`` then appends
-    to the file itself and loses nothing; a writer process would only add the
-    cost of the hand-over.
+    converting data, should pass ``when_full="wait"``: ``write`` then waits for
+    the pipe when the buffer is full and loses nothing, and the writer process
+    still works in parallel with the caller.
 
     If the writer process fails (a full disk, say), every later ``write`` is a
     cheap drop and ``close`` raises ``LogError`` with the writer's error.
@@ -426,9 +426,11 @@ class McapLog:
         path: str | PathLike[str],
         metadata: dict[str, dict[str, str]] | None = None,
         *,
-        background: bool = True,
+        when_full: Literal["drop", "wait"] = "drop",
         buffer_size: int = BUFFER_SIZE,
     ) -> None:
+        if when_full not in ("drop", "wait"):
+            raise ValueError(f"when_full must be 'drop' or 'wait', not {when_full!r}")
         records = {name: _checked_metadata(name, data) for name, data in (metadata or {}).items()}
         self._destination = path
         self._buffer_size = buffer_size
@@ -436,23 +438,15 @@ class McapLog:
         self._error: str | None = None  # why the writer process stopped early
         self._closed = False
         self._pending = bytearray()
-        if background:
-            self._file_writer = None
-            self._process = subprocess.Popen(
-                [sys.executable, "-m", "hil.mcap_log", os.fspath(path)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                start_new_session=True)
-            self._await_writer()
-            self._pipe = self._process.stdin.fileno()
-            os.set_blocking(self._pipe, False)
-            _grow_pipe(self._pipe)
-        else:
-            self._process = None
-            try:
-                self._file_writer = _FileWriter(path)
-            except OSError as error:
-                raise LogError(f"could not write the run log {path}: "
-                               f"{error.strerror or error}") from None
+        self._drop_when_full = when_full == "drop"
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "hil.mcap_log", os.fspath(path)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            start_new_session=True)
+        self._await_writer()
+        self._pipe = self._process.stdin.fileno()
+        os.set_blocking(self._pipe, not self._drop_when_full)
+        _grow_pipe(self._pipe)
         for name, data in records.items():
             self.add_metadata(name, data)
 
@@ -464,7 +458,7 @@ class McapLog:
 
     def write(self, topic: str, t: float, message: dict[str, Any]) -> None:
         """Log ``message`` (which already holds ``"t": t``) on ``topic``; never waits for the
-        disk unless the log was made with ``background=False``.
+        disk unless the log was made with ``when_full="wait"``.
 
         ``t`` is seconds from the start of the run; it becomes the message's
         log_time and publish_time in nanoseconds. An unknown topic or a closed
@@ -475,10 +469,8 @@ class McapLog:
         if index is None:
             raise ValueError(f"unknown topic {topic!r}; known topics: {sorted(TOPICS)}")
         data = orjson.dumps(message, option=_ORJSON_OPTIONS)
-        if self._file_writer is not None:
-            self._file_writer.message(topic, t, data)
-            return
-        if self._error is not None or len(self._pending) + len(data) > self._buffer_size:
+        if self._error is not None or (self._drop_when_full
+                                       and len(self._pending) + len(data) > self._buffer_size):
             self._dropped[topic] += 1
             return
         self._pending += _FRAME.pack(_MESSAGE, index, t, len(data))
@@ -490,16 +482,12 @@ class McapLog:
         """A metadata record: a name and string-to-string key/values (never dropped)."""
         self._check_open()
         data = _checked_metadata(name, data)
-        if self._file_writer is not None:
-            self._file_writer.metadata(name, data)
-        else:
-            self._send(_METADATA, 0, orjson.dumps({"name": name, "data": data}))
+        self._send(_METADATA, 0, orjson.dumps({"name": name, "data": data}))
 
     def keep_writer_on(self, cpus: set[int]) -> None:
         """Run the writer process only on these CPUs (so it never competes with a loop pinned
-        to another); a no-op for a foreground log."""
-        if self._process is not None:
-            os.sched_setaffinity(self._process.pid, cpus)
+        to another)."""
+        os.sched_setaffinity(self._process.pid, cpus)
 
     @property
     def dropped(self) -> int:
@@ -520,9 +508,6 @@ class McapLog:
         if self._closed:
             return self.dropped
         self._closed = True
-        if self._file_writer is not None:
-            self._file_writer.finish(self._dropped)
-            return self.dropped
         self._send(_DROPS, 0, orjson.dumps(dict(self._dropped)))
         os.set_blocking(self._pipe, True)
         try:

@@ -77,8 +77,9 @@ def run(config: Config, controller_kind: str | None = None, log_path: str | Path
     driver = build.driver(config, realtime=realtime)
     controller = build.controller(config, kind)
     pacer = PACERS[pacing](config.control_period_s)
-    # Lockstep has no deadline to protect: it writes the log itself and loses nothing.
-    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime), background=realtime)
+    # Lockstep has no deadline to protect: it waits for the writer rather than drop a message.
+    log = (McapLog(log_path, metadata=run_metadata(config, kind, realtime),
+                   when_full="drop" if realtime else "wait")
            if log_path else None)
     try:
         loop = ControlLoop(driver, build.sensing(config), build.reference(config), controller,

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -94,11 +95,12 @@ def test_a_full_buffer_drops_and_counts_without_blocking_the_caller(tmp_path):
     }
 
 
-def test_a_foreground_log_loses_nothing_however_fast_the_caller_writes(tmp_path):
+def test_a_log_that_waits_when_full_loses_nothing_however_fast_the_caller_writes(tmp_path):
     path = tmp_path / "run.mcap"
-    n = 20000  # far more than a 64 KiB buffer holds
-    with McapLog(path, background=False, buffer_size=64 * 1024) as log:
-        assert log._process is None  # written in this process, as it goes
+    n = 20000  # some 4 MB: more than the pipe and a 64 KiB buffer hold together
+    with McapLog(path, when_full="wait", buffer_size=64 * 1024) as log:
+        os.kill(log._process.pid, signal.SIGSTOP)  # the disk stalls for a while
+        threading.Timer(0.5, os.kill, (log._process.pid, signal.SIGCONT)).start()
         for t in times(n):
             log.write("/plant/truth", t, truth(t))
     assert log.dropped == 0

@@ -41,7 +41,7 @@ def write_run(
 
     The reference is sampled at ``reference_t`` (default: ``t``).
     """
-    with McapLog(path, background=False) as log:
+    with McapLog(path, when_full="wait") as log:
         for k, tk in enumerate(t):
             if truth is not None:
                 log.write("/plant/truth", tk, {"t": tk, "x": truth[k]})
