@@ -31,19 +31,19 @@ class Wave:
 
 
 class Waves:
-    """h_1..h_4 and d_1..d_4 at any time, evaluated by a compiled kernel in a fraction of a
-    microsecond: nothing is tabulated ahead, so no step pays for the steps to come."""
+    """h_1..h_4 and d_1..d_4 as one array of parameters, read by compiled code at any time:
+    nothing is tabulated ahead, so no step pays for the steps to come."""
 
     def __init__(self, delay_gains: Sequence[Wave], disturbances: Sequence[Wave]):
         waves = tuple(delay_gains) + tuple(disturbances)
-        self._parameters = np.array([[w.amplitude, w.omega, w.wave == "cos", w.decay]
-                                     for w in waves])
-        self._values = np.empty(len(waves))
+        self.parameters = np.array([[w.amplitude, w.omega, w.wave == "cos", w.decay]
+                                    for w in waves])
 
     def at(self, t: float) -> list[float]:
         """[h_1..h_4, d_1..d_4] at t."""
-        evaluate_waves(self._parameters, t, self._values)
-        return self._values.tolist()
+        values = np.empty(len(self.parameters))
+        evaluate_waves(self.parameters, t, values)
+        return values.tolist()
 
 
 @numba.njit(cache=True)
@@ -61,37 +61,43 @@ class DelayedPositions:
 
     Positions are stored once per step (t = k h) and read at RK4 stage times (t = i h/2) by
     linear interpolation. Before t = 0 the history is phi(t) = 0, the paper's initial function;
-    a read a hair past the newest sample (tau = 0, or rounding) holds the newest.
+    a read a hair past the newest sample (tau = 0, or rounding) holds the newest. The plant's
+    compiled step reads and writes `ring` and `newest` itself.
     """
 
     def __init__(self, tau: Sequence[float], step: float):
-        self.tau = tuple(tau)
+        self.tau = np.array(tau, dtype=float)
         self.step = step
-        self._size = int(math.ceil(max(self.tau) / step)) + 2
-        self._ring: list[Sequence[float]] = [(0.0, 0.0, 0.0, 0.0)] * self._size
-        self._newest = -1  # k of the newest stored sample x(k h)
+        self.ring = np.zeros((int(math.ceil(max(tau) / step)) + 2, 4))
+        self.newest = -1  # k of the newest stored sample x(k h)
 
     def push(self, positions: Sequence[float]) -> None:
         """Store [x1, x3, x5, x7] at the next grid time (k h, k = 0, 1, ...)."""
-        self._newest += 1
-        self._ring[self._newest % self._size] = positions
+        self.newest += 1
+        self.ring[self.newest % len(self.ring)] = positions
 
     def at(self, t: float) -> list[float]:
         """[x1(t - tau_1), x3(t - tau_2), x5(t - tau_3), x7(t - tau_4)]."""
-        ring, size, newest = self._ring, self._size, self._newest
-        delayed = []
-        for q, tau in enumerate(self.tau):
-            when = (t - tau) / self.step
-            if when < 0.0:
-                delayed.append(0.0)
-                continue
-            k = int(when)
-            if k >= newest:
-                delayed.append(ring[newest % size][q])
-                continue
-            a = ring[k % size][q]
-            delayed.append(a + (when - k) * (ring[(k + 1) % size][q] - a))
-        return delayed
+        delayed = np.empty(4)
+        read_delayed(self.ring, self.newest, self.tau, self.step, t, delayed)
+        return delayed.tolist()
+
+
+@numba.njit(cache=True)
+def read_delayed(ring, newest, tau, step, t, out):
+    """out[q] = x_{2q-1}(t - tau_q), interpolated in the ring (see `DelayedPositions`)."""
+    size = ring.shape[0]
+    for q in range(4):
+        when = (t - tau[q]) / step
+        if when < 0.0:
+            out[q] = 0.0
+            continue
+        k = int(when)
+        if k >= newest:
+            out[q] = ring[newest % size, q]
+            continue
+        a = ring[k % size, q]
+        out[q] = a + (when - k) * (ring[(k + 1) % size, q] - a)
 
 
 @dataclass(frozen=True)
@@ -115,7 +121,7 @@ class SimulatedCrane:
     """The nonlinear delayed crane of eqs (22)-(26) in the matrix form (28).
 
     Voltages are held constant across a step (zero-order hold, as a DAC does). Delayed positions
-    x_{2q-1}(t - tau_q) come from `DelayedPositions`.
+    x_{2q-1}(t - tau_q) come from `DelayedPositions`; each step is one compiled `plant_step`.
     """
 
     def __init__(self, config: PlantConfig):
@@ -126,7 +132,8 @@ class SimulatedCrane:
         self._parameters = config.parameters
         self.reset()
         # Compile the step (or load it from numba's cache) now, not in a real-time loop's tick.
-        rk4_step(self.x.copy(), self._u, self._w, self._parameters, config.step)
+        self._step()
+        self.reset()
 
     def reset(self) -> None:
         c = self.config
@@ -136,14 +143,15 @@ class SimulatedCrane:
         self.voltages = [0.0, 0.0]
         self._u = np.zeros(2)
         self._history = DelayedPositions(c.tau, c.step)
+        self._history.push(self.x[0::2])
         self._waves = Waves(c.delay_gains, c.disturbances)
         self._rng = np.random.default_rng(c.seed)
-        self._store_history()
-        self._w_now = self._exogenous(0)
-        self._w = np.zeros((3, 4))  # the exogenous terms at t, t + h/2 and t + h of a step
-
-    def _store_history(self) -> None:
-        self._history.push(self.x[0::2].tolist())
+        self._noise = np.zeros(4)
+        # The exogenous terms at t, t + h/2 and t + h of a step; the last row is the next
+        # step's first, so it starts as the terms at t = 0.
+        self._w = np.zeros((3, 4))
+        exogenous(0.0, self._history.ring, self._history.newest, self._history.tau, c.step,
+                  self._waves.parameters, self._w[2])
 
     def apply(self, voltages) -> None:
         """Set the motor voltages (V) held from now on: [trolley, slew]."""
@@ -154,30 +162,17 @@ class SimulatedCrane:
         """Integrate up to time t (the last whole step at or before it; a remainder waits)."""
         end_step = int(t / self.config.step + 1e-9)
         while self._steps < end_step:
-            self._rk4_step()
+            self._step()
 
-    def _rk4_step(self) -> None:
-        k = self._steps
-        # Exogenous terms at t, t + h/2 (for k2 and k3) and t + h. With tau >= h the delayed
-        # positions they read are in the history already, so t + h's serve the next step too.
-        w = self._w
-        w[0] = self._w_now
-        w[1] = self._exogenous(2 * k + 1)
-        self._w_now = self._exogenous(2 * k + 2)
-        w[2] = self._w_now
-        if self.config.disturbance_noise_std > 0.0:
-            w += self._rng.normal(0.0, self.config.disturbance_noise_std, 4)
-        rk4_step(self.x, self._u, w, self._parameters, self.config.step)
+    def _step(self) -> None:
+        c, history = self.config, self._history
+        if c.disturbance_noise_std > 0.0:
+            self._noise[:] = self._rng.normal(0.0, c.disturbance_noise_std, 4)
+        history.newest = plant_step(self.x, self._u, self._steps, c.step, history.ring,
+                                    history.newest, history.tau, self._waves.parameters,
+                                    self._noise, self._w, self._parameters)
         self._steps += 1
-        self.t = self._steps * self.config.step
-        self._store_history()
-
-    def _exogenous(self, half_steps: int) -> list[float]:
-        """h_q(t) x_{2q-1}(t - tau_q) + d_q(t), q = 1..4, at t = half_steps * h/2."""
-        t = half_steps * 0.5 * self.config.step
-        waves = self._waves.at(t)
-        delayed = self._history.at(t)
-        return [waves[q] * delayed[q] + waves[4 + q] for q in range(4)]
+        self.t = self._steps * c.step
 
     def truth(self) -> np.ndarray:
         """The exact state, for logging and tests only."""
@@ -196,6 +191,37 @@ class SimulatedCrane:
         lo_s, hi_s = self.config.slew_switches
         x1, x5 = float(self.x[0]), float(self.x[4])
         return (x1 <= lo_t, x1 >= hi_t, x5 <= lo_s, x5 >= hi_s)
+
+
+@numba.njit(cache=True)
+def plant_step(x, u, k, h, ring, newest, tau, waves, noise, w, p):
+    """One step of the plant from t = k h, in place on x; returns the ring's new newest index.
+
+    The exogenous terms at t + h/2 and t + h go into w[1], w[2] (w[0], at t, is the last
+    step's w[2]); `noise` (4,) is added to all three; RK4; then x(t + h)'s positions are
+    stored in the history. With tau >= h every delayed position the terms read is already
+    stored when they are computed.
+    """
+    t = k * h
+    w[0] = w[2]
+    exogenous(t + 0.5 * h, ring, newest, tau, h, waves, w[1])
+    exogenous(t + h, ring, newest, tau, h, waves, w[2])
+    rk4_step(x, u, w + noise, p, h)
+    newest += 1
+    ring[newest % ring.shape[0]] = x[0::2]
+    return newest
+
+
+@numba.njit(cache=True)
+def exogenous(t, ring, newest, tau, step, waves, out):
+    """out[q] = h_q(t) x_{2q-1}(t - tau_q) + d_q(t), q = 1..4: the delayed-state and
+    disturbance terms of (28)."""
+    values = np.empty(8)
+    evaluate_waves(waves, t, values)
+    delayed = np.empty(4)
+    read_delayed(ring, newest, tau, step, t, delayed)
+    for q in range(4):
+        out[q] = values[q] * delayed[q] + values[4 + q]
 
 
 @numba.njit(cache=True)
