@@ -9,7 +9,13 @@ docs/can-protocol.md; bad frames are counted and ignored (`node.checker.errors`)
 
 Time is the emulator's: tick i is at t = i * period from the first tick. A command takes
 effect at the next tick, as a drive that samples its command at the control rate; the plant
-never sees a voltage change between two ticks, except where the watchdog cuts it.
+never sees a voltage change between two ticks, except where the watchdog cuts it. The crane
+stands parked, at its initial state, until the first valid MotorCommand: the plant's t = 0,
+and with it the time course of its disturbances h_q(t), d_q(t), is the host's first command,
+as the DAQ board's is the host's first contact and the simulated driver's the run's start.
+(Run from the emulator's own start, the paper's disturbances would push the trolley about
+while the emulator waited for a runtime, by an amount that depended on how long it waited.)
+A later run finds the crane where the previous one left it, as on the rig.
 
 The drives' state machine (docs/can-protocol.md, Drive states): `disabled` at power-up;
 `enabled` on a valid MotorCommand with enable = 1; back to `disabled` on enable = 0. The
@@ -82,6 +88,7 @@ class CraneEmulator:
         self._previous_reenable = False  # the reenable bit of the previous valid command
         self._origin = time.monotonic()  # monotonic time of t = 0 (the first tick, once running)
         self._last_command_t = 0.0
+        self._plant_origin: float | None = None  # emulator time of the plant's t = 0
         self._status_every = max(1, round(_cycle_s("CraneStatus") / period_s))  # in ticks
         self._heartbeat_every = max(1, round(_cycle_s("Heartbeat_CRANE") / period_s))
         self._stopping = False
@@ -124,13 +131,16 @@ class CraneEmulator:
             self.node.close()
 
     def _advance_to(self, t: float) -> None:
-        """Integrate to t; the watchdog cuts the motors at its expiry, even inside a late tick."""
+        """Integrate to t (once the first command has started the plant); the watchdog cuts the
+        motors at its expiry, even inside a late tick."""
+        if self._plant_origin is None:
+            return
         expiry = self._last_command_t + self.watchdog_s
         if self.state == "enabled" and t > expiry:
-            self.crane.advance_to(expiry)
+            self.crane.advance_to(expiry - self._plant_origin)
             self.crane.apply(_ZERO)
             self._enter("watchdog_tripped", f"no valid MotorCommand for {self.watchdog_s * 1e3:g} ms", expiry)
-        self.crane.advance_to(t)
+        self.crane.advance_to(t - self._plant_origin)
 
     def _publish_sample(self) -> None:
         # One frame counter per sample, so counter and sequence are equal in both halves.
@@ -149,6 +159,8 @@ class CraneEmulator:
                                     f"(reason: {frame.signals['reason']})", now)
 
     def _on_command(self, signals: dict, now: float) -> None:
+        if self._plant_origin is None:
+            self._plant_origin = now
         self._last_command_t = now
         self.requested = (signals["trolley_voltage"], signals["slew_voltage"])
         edge = signals["reenable"] and not self._previous_reenable

@@ -441,6 +441,37 @@ def test_the_watchdog_drops_the_motors_when_commands_stop_and_only_a_reenable_re
     assert volts.tolist() in log.applied(reenabled, disabled).tolist()  # driven again
 
 
+def test_the_crane_stands_parked_until_the_first_command_starts_its_clock(tmp_path):
+    """The paper's disturbances would move the crane with no voltage applied; they start with the
+    host's first command, so a runtime that comes late finds the crane where it was."""
+    config = can_config(tmp_path)
+    emulator = emulator_for(config)
+    assert any(wave.amplitude for wave in build.plant_config(config).disturbances)
+
+    async def scenario():
+        serving = asyncio.create_task(emulator.run())
+        await eventually(lambda: emulator.samples >= 300, "300 encoder samples published")
+        parked = emulator.crane.t, emulator.crane.truth()
+        driver = build.driver(config, realtime=True)
+        await driver.open()
+        await driver.configure()
+        await driver.activate()
+        for _ in range(100):
+            await driver.read()
+            await driver.write(np.zeros(2))
+        await driver.deactivate()
+        await driver.close()
+        emulator.stop()
+        await serving
+        return parked
+
+    parked_t, parked_x = asyncio.run(scenario())
+    assert parked_t == 0.0
+    np.testing.assert_array_equal(parked_x, build.plant_config(config).initial_state)
+    assert emulator.crane.t > 0.05  # then it ran: at least the 100 ticks of commands
+    assert np.any(emulator.crane.truth() != parked_x)  # and the disturbances moved it
+
+
 # --- options ------------------------------------------------------------------------------------
 
 
