@@ -25,6 +25,7 @@ import signal
 import struct
 import subprocess
 import sys
+import zlib
 from collections import Counter
 from dataclasses import dataclass
 from os import PathLike
@@ -34,8 +35,9 @@ import numpy as np
 import orjson
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Header, Message, Metadata
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -659,10 +661,12 @@ def read_run(path: str | PathLike[str]) -> RunLog:
     """
     with open(path, "rb") as stream:
         metadata, messages, complete = _read_records(stream, path)
-    try:
-        decoded: dict[str, list[dict]] = {}
-        for topic, data in messages:
-            decoded.setdefault(topic, []).append(orjson.loads(data))
+    by_topic: dict[str, list[bytes]] = {}
+    for topic, data in messages:
+        by_topic.setdefault(topic, []).append(data)
+    try:  # each topic's messages as one JSON array: one parse, not one per message
+        decoded = {topic: orjson.loads(b"[" + b",".join(data) + b"]")
+                   for topic, data in by_topic.items()}
     except orjson.JSONDecodeError as error:
         raise LogError(f"{path} is not a run log: a message is not JSON: {error}") from error
     columns = {topic: _to_columns(topic_messages) for topic, topic_messages in decoded.items()}
@@ -680,16 +684,18 @@ def _read_records(
     """
     metadata: dict[str, dict[str, str]] = {}
     topics: dict[int, str] = {}  # by channel id
-    messages: list[Message] = []
+    messages: list[tuple[int, int, bytes]] = []  # (log_time, channel id, data)
     header_seen = complete = False
     try:
-        for record in StreamReader(stream, validate_crcs=True).records:
+        for record in StreamReader(stream, emit_chunks=True, validate_crcs=True).records:
             if isinstance(record, Header):
                 header_seen = True
+            elif isinstance(record, Chunk):
+                _read_chunk(record, topics, messages)
             elif isinstance(record, Channel):
                 topics[record.id] = record.topic
             elif isinstance(record, Message):
-                messages.append(record)
+                messages.append((record.log_time, record.channel_id, record.data))
             elif isinstance(record, Metadata):
                 metadata[record.name] = dict(record.metadata)
             elif isinstance(record, Footer):
@@ -697,23 +703,58 @@ def _read_records(
     except _CUT_OFF as error:
         if not header_seen:
             raise LogError(f"{path} is not a readable MCAP run log: {error!r}") from error
-    messages.sort(key=lambda message: message.log_time)  # stable: ties keep file order
-    return metadata, [(topics[m.channel_id], m.data) for m in messages], complete
+    messages.sort(key=lambda message: message[0])  # stable: ties keep file order
+    return metadata, [(topics[channel_id], data) for _, channel_id, data in messages], complete
 
 
-def _flatten(message: dict, prefix: str = "") -> dict[str, Any]:
-    flat = {}
-    for key, value in message.items():
-        if isinstance(value, dict):
-            flat.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
+# A record's opcode and length; a Message record's channel id, sequence, log and publish time.
+_RECORD_START = struct.Struct("<BQ")
+_MESSAGE_START = struct.Struct("<HIQQ")
+_CHANNEL_START = struct.Struct("<HHI")  # id, schema id, topic length
+
+
+def _read_chunk(chunk: Chunk, topics: dict[int, str], messages: list) -> None:
+    """The Channel and Message records of a zstd chunk (as McapLog writes them), parsed straight
+    from the decompressed bytes: mcap's reader makes an object of each record and reads every
+    field through a stream, which took most of the time of reading a log back. Chunks
+    compressed otherwise go through mcap's reader.
+    """
+    if chunk.compression != "zstd":
+        for record in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(record, Channel):
+                topics[record.id] = record.topic
+            elif isinstance(record, Message):
+                messages.append((record.log_time, record.channel_id, record.data))
+        return
+    data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise CRCValidationError(chunk.uncompressed_crc, zlib.crc32(data), chunk)
+    offset, end = 0, len(data)
+    while offset < end:
+        opcode, length = _RECORD_START.unpack_from(data, offset)
+        body = offset + _RECORD_START.size
+        if opcode == Opcode.MESSAGE:
+            channel_id, _, log_time, _ = _MESSAGE_START.unpack_from(data, body)
+            messages.append((log_time, channel_id, data[body + _MESSAGE_START.size:body + length]))
+        elif opcode == Opcode.CHANNEL:
+            channel_id, _, topic_length = _CHANNEL_START.unpack_from(data, body)
+            start = body + _CHANNEL_START.size
+            topics[channel_id] = data[start:start + topic_length].decode()
+        offset = body + length
 
 
 def _to_columns(messages: list[dict]) -> dict[str, np.ndarray]:
-    rows = [_flatten(message) for message in messages]
-    return {field: np.asarray([row[field] for row in rows]) for field in rows[0]}
+    """One array per field over the messages; a nested object gives one per member, named with
+    a dot ("counts.trolley")."""
+    columns = {}
+    for key, value in messages[0].items():
+        values = [message[key] for message in messages]
+        if isinstance(value, dict):
+            for member, column in _to_columns(values).items():
+                columns[f"{key}.{member}"] = column
+        else:
+            columns[key] = np.asarray(values)
+    return columns
 
 
 if __name__ == "__main__":

@@ -222,6 +222,25 @@ def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
             assert len(read_t) >= np.count_nonzero(np.round(times(n) * 1e9) <= last_time), cut
 
 
+def test_a_damaged_chunk_ends_the_log_there_and_the_chunks_before_it_are_read(tmp_path):
+    path = tmp_path / "damaged.mcap"
+    n = 3000
+    with McapLog(path) as log:
+        for t in times(n):
+            log.write("/plant/truth", t, truth(t))
+    with open(path, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    data = bytearray(path.read_bytes())
+    second = chunks[1]
+    data[second.chunk_start_offset + second.chunk_length // 2] ^= 0xFF  # inside its zstd data
+    path.write_bytes(data)
+    run = read_run(path)
+    assert not run.complete
+    first_chunk_times = times(n)[np.round(times(n) * 1e9) <= chunks[0].message_end_time]
+    np.testing.assert_array_equal(run.series("/plant/truth")["t"], first_chunk_times)
+
+
 def test_a_destination_that_cannot_be_written_is_refused_before_anything_runs(tmp_path):
     with pytest.raises(LogError, match="No space left on device"):
         McapLog("/dev/full")  # the writer fails on the file's header
