@@ -194,16 +194,22 @@ def test_after_kill_9_of_the_writer_every_completed_chunk_is_readable(tmp_path):
     np.testing.assert_array_equal(run.series("/plant/truth")["x"], truth_x(t))
 
 
+def three_chunks_or_more(path, n=3000):
+    """A complete log of n /plant/truth messages; its chunk indexes (at least three)."""
+    with McapLog(path) as log:
+        for t in times(n):
+            log.write("/plant/truth", t, truth(t))
+    with open(path, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    assert len(chunks) >= 3
+    return chunks
+
+
 def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
     whole = tmp_path / "whole.mcap"
     n = 3000
-    with McapLog(whole) as log:
-        for t in times(n):
-            log.write("/plant/truth", t, truth(t))
+    chunks = three_chunks_or_more(whole, n)
     data = whole.read_bytes()
-    with open(whole, "rb") as stream:
-        chunks = make_reader(stream).get_summary().chunk_indexes
-    assert len(chunks) >= 3
     chunk_ends = [chunk.chunk_start_offset + chunk.chunk_length for chunk in chunks]
     # Cuts at, and one byte either side of, every chunk's end, and spread over the whole file
     # from the first chunk on (so through the summary and footer too).
@@ -225,12 +231,7 @@ def test_a_log_cut_off_anywhere_holds_every_chunk_before_the_cut(tmp_path):
 def test_a_damaged_chunk_ends_the_log_there_and_the_chunks_before_it_are_read(tmp_path):
     path = tmp_path / "damaged.mcap"
     n = 3000
-    with McapLog(path) as log:
-        for t in times(n):
-            log.write("/plant/truth", t, truth(t))
-    with open(path, "rb") as stream:
-        chunks = make_reader(stream).get_summary().chunk_indexes
-    assert len(chunks) >= 3
+    chunks = three_chunks_or_more(path, n)
     data = bytearray(path.read_bytes())
     second = chunks[1]
     data[second.chunk_start_offset + second.chunk_length // 2] ^= 0xFF  # inside its zstd data
