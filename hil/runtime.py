@@ -143,7 +143,7 @@ def _realtime_settings(realtime: bool, log: McapLog | None, priority: int | None
     on one of them and the log's writer process on the others. Yields how the loop is scheduled.
 
     The step's products are small, and a second OpenBLAS thread spinning on the other core made
-    the rank-1 update four times slower. Any other thread (a bus library's receiver, the
+    them several times slower. Any other thread (a bus library's receiver, the
     stderr log listener) may hold the GIL for up to the switch interval, 5 ms by default: longer
     than a whole control period. SCHED_FIFO keeps kernel workers and every normal process off
     the loop's core while a tick runs; the writer process, started before, stays normal.
