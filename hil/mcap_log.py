@@ -535,6 +535,8 @@ class McapLog:
             self._error = f"the writer process did not start in {_WRITER_START_TIMEOUT_S:g} s"
         self._process.stdin.close()
         self._raise_if_writer_failed()
+        raise LogError(f"could not write the run log {self._destination}: "
+                       "the writer process ended before it opened the file")
 
     def _raise_if_writer_failed(self) -> None:
         """Wait for the writer process to end; raise LogError with its last word if it failed."""
