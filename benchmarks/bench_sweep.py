@@ -6,17 +6,26 @@ and on an external `dask scheduler` with `dask worker` processes, all on 127.0.0
 
 N points (default 6) spread over SWEEP (default configs/sweeps/robustness.yaml, 25 s runs)
 run through the same calls as `crane-hil sweep` (hil.sweep.run_sweep into a scratch directory),
-in-process and on four clusters started once: embedded with 1 and with 2 workers, and two
-external schedulers with 1 and 2 `dask worker` processes. Every round (default 3) runs the N
-points on each of the five, in an order rotated from round to round, so that each ratio compares
+in-process, split over two plain processes side by side (no Dask: what this machine gives two
+runs at once, the ceiling of two workers), and on four clusters: embedded with 1 and with 2
+workers, and two external schedulers with 1 and 2 `dask worker` processes (with the README's
+settings for a cluster's workers). Every round (default 3) runs the N points on each of the
+six, in an order rotated from round to round, so that each ratio compares
 measurements taken minutes apart on a machine whose load from others changes: each ratio is
 the median over the rounds of that round's ratio. CPU seconds (user + system, of every process
 the sweep uses) depend less on that load than wall times do. The external cluster's processes
 stay in this session (a process group of their own, for stopping them): where the kernel groups
 processes by session for scheduling (sched_autogroup), a session of their own would give them
-a share of the CPU of their own, and make them look faster than in-process. In-process, one warm-up run comes first; on a
-cluster, every worker first loads the compiled kernels (the `warm-up` line), which a sweep pays
-once per worker. Wall times exclude starting the clusters.
+a share of the CPU of their own, and make them look faster than in-process.
+
+Only one cluster is up at a time, started for its measurement and closed after it, as a sweep
+has only its own: an idle Dask process is not free (its event loop ticks, heartbeats, the
+worker's memory monitor and profiler; measured here, some 4 % of a core per idle worker and 6 %
+for a client process hosting a scheduler and its nannies), and four clusters idling beside the
+one measured took a fifth of the machine from it, most visibly from the two-worker runs, which
+need both cores. In-process, one warm-up run comes first; on a cluster, every worker first loads
+the compiled kernels (the `warm-up` line), which a sweep pays once per worker. Wall times
+exclude starting the clusters and warming them up.
 """
 from __future__ import annotations
 
@@ -28,14 +37,15 @@ import subprocess
 import sys
 import tempfile
 import time
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager
 from pathlib import Path
 
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.sweep import ResultStore, Sweep, dask_client, load_sweep, run_sweep, run_task  # noqa: E402
+from hil.sweep import (ResultStore, Sweep, dask_client, load_sweep, run_sweep, run_task,  # noqa: E402
+                       worker_environment)
 
 
 def _warm(config) -> int:
@@ -77,6 +87,7 @@ def _external(scratch: Path, workers: int):
         processes += [subprocess.Popen(
             [dask, "worker", address, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
              "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, **worker_environment()},  # the README's settings for a cluster
             process_group=0) for _ in range(workers)]
         with dask_client(scheduler=address) as client:
             client.wait_for_workers(workers, timeout=120)
@@ -101,6 +112,40 @@ def _in_process(sweep: Sweep, points) -> tuple[float, float]:
     for point in points:
         run_task(point, sweep.spec.success)
     return time.perf_counter() - start, _cpu_s() - cpu
+
+
+def _plain_half(points, criteria, ready, go, results) -> None:
+    """One of two plain processes of `_two_plain_processes`: warm up, wait, run its points."""
+    _warm(points[0].config)
+    ready.set()
+    go.wait()
+    cpu = _cpu_s()
+    for point in points:
+        run_task(point, criteria)
+    results.put(_cpu_s() - cpu)
+
+
+def _two_plain_processes(sweep: Sweep, points) -> tuple[float, float]:
+    """Wall and CPU seconds of the points split over two plain processes started together,
+    no Dask: what this machine gives two runs side by side, the ceiling of a two-worker sweep."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    go, results = context.Event(), context.Queue()
+    halves = [(points[0::2], context.Event()), (points[1::2], context.Event())]
+    processes = [context.Process(target=_plain_half, args=(half, sweep.spec.success, ready, go, results))
+                 for half, ready in halves]
+    for process in processes:
+        process.start()
+    for _, ready in halves:
+        ready.wait()
+    start = time.perf_counter()
+    go.set()
+    cpu = results.get() + results.get()
+    wall = time.perf_counter() - start
+    for process in processes:
+        process.join()
+    return wall, cpu
 
 
 def _process_cpu_s(processes) -> float:
@@ -133,37 +178,38 @@ def main() -> None:
     run_task(points[0], sweep.spec.success)
     print(f"in-process first run (kernels loaded): {time.perf_counter() - start:.2f} s")
 
-    with ExitStack() as stack, tempfile.TemporaryDirectory() as scratch:
-        clusters = {}
-        for label, workers, opener in (("embedded 1", 1, lambda: _embedded(1)),
-                                       ("embedded 2", 2, lambda: _embedded(2)),
-                                       ("external 1", 1, lambda: _external(Path(scratch), 1)),
-                                       ("external 2", 2, lambda: _external(Path(scratch), 2))):
-            start = time.perf_counter()
-            client, others = stack.enter_context(opener())
-            started = time.perf_counter() - start
-            start = time.perf_counter()
-            client.run(_warm, points[0].config)
-            print(f"{label} worker(s): cluster start {started:.2f} s, warm-up {time.perf_counter() - start:.2f} s")
-            clusters[label] = (client, others, workers)
-
-        labels = ["in-process", *clusters]
+    with tempfile.TemporaryDirectory() as scratch:
+        openers = {"embedded 1": (1, lambda: _embedded(1)), "embedded 2": (2, lambda: _embedded(2)),
+                   "external 1": (1, lambda: _external(Path(scratch), 1)),
+                   "external 2": (2, lambda: _external(Path(scratch), 2))}
+        labels = ["in-process", "2 processes", *openers]
         walls: dict[str, list[float]] = {label: [] for label in labels}
         cpus: dict[str, list[float]] = {label: [] for label in labels}
+        memory: dict[str, list[float]] = {}
         for round_ in range(rounds):
             order = labels[round_ % len(labels):] + labels[:round_ % len(labels)]
             for label in order:
                 if label == "in-process":
                     wall, cpu = _in_process(sweep, points)
+                elif label == "2 processes":
+                    wall, cpu = _two_plain_processes(sweep, points)
                 else:
-                    client, others, _ = clusters[label]
-                    wall, cpu = _on_cluster(client, others, sweep, points)
+                    workers, opener = openers[label]
+                    start = time.perf_counter()
+                    with opener() as (client, others):
+                        started = time.perf_counter() - start
+                        start = time.perf_counter()
+                        client.run(_warm, points[0].config)
+                        if round_ == 0:
+                            print(f"{label} worker(s): cluster start {started:.2f} s, "
+                                  f"warm-up {time.perf_counter() - start:.2f} s")
+                        wall, cpu = _on_cluster(client, others, sweep, points)
+                        memory[label] = list(client.run(_peak_rss_mib).values())
                 walls[label].append(wall)
                 cpus[label].append(cpu)
             print(f"round {round_ + 1}: " + ", ".join(f"{label} {walls[label][-1]:.1f} s "
                                                      f"({cpus[label][-1]:.1f} CPU s)" for label in labels)
                   + f"; load average {os.getloadavg()[0]:.2f}")
-        memory = {label: list(client.run(_peak_rss_mib).values()) for label, (client, _, _) in clusters.items()}
 
     def ratio(numerator: str, denominator: str, of=walls) -> float:
         return statistics.median(a / b for a, b in zip(of[numerator], of[denominator]))
@@ -174,13 +220,15 @@ def main() -> None:
           f"{'CPU vs in-process':>17s}  peak RSS per worker")
     for label in labels:
         wall, cpu = statistics.median(walls[label]), statistics.median(cpus[label])
-        workers = clusters[label][2] if label in clusters else 1
+        workers = openers[label][0] if label in openers else (2 if label == "2 processes" else 1)
         overheads = ("", "") if label == "in-process" else (
             f"{100 * (ratio(label, 'in-process') * workers - 1):+.1f} %",
             f"{100 * (ratio(label, 'in-process', cpus) - 1):+.1f} %")
         rss = ", ".join(f"{peak:.0f} MiB" for peak in memory.get(label, [_peak_rss_mib()]))
         print(f"{label:12s} {len(points) / wall:7.3f}  {wall * workers / len(points):12.2f}  {overheads[0]:>18s}  "
               f"{cpu / len(points):9.2f}  {overheads[1]:>17s}  {rss}")
+    print(f"this machine: 2 plain processes / 1: {ratio('in-process', '2 processes'):.2f}x runs/s "
+          f"(no Dask: the ceiling of two workers here)")
     for kind in ("embedded", "external"):
         print(f"{kind}: 2 workers / 1 worker: {ratio(f'{kind} 1', f'{kind} 2'):.2f}x runs/s (median of the rounds)")
     print(f"load average {os.getloadavg()[0]:.2f} at the end")

@@ -589,12 +589,35 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     # No dashboard: only Dask's HTTP health endpoints, on 127.0.0.1. Dask's own warnings (a
     # worker closing mid-run at Ctrl-C, say) stay off the progress line: a run's fault is in
     # its row.
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR,
-                           preload=[__name__])
+    import dask
+
+    with dask.config.set(WORKER_SETTINGS):  # the nannies hand the config to their workers
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR,
+                               preload=[__name__])
     with cluster, Client(cluster) as client:
         yield client
+
+
+# A worker runs one lockstep run at a time in its one thread, which holds the interpreter lock
+# for most of the run; everything else in the worker process wakes up on the same lock: Dask's
+# statistical profiler every 10 ms, its event-loop tick every 20 ms, the memory monitor every
+# 100 ms. Less often is plenty for a task that takes seconds (measured with
+# benchmarks/bench_sweep.py: some 10 % more runs per second with two workers on two cores).
+WORKER_SETTINGS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+
+
+def worker_environment() -> dict[str, str]:
+    """WORKER_SETTINGS as the environment variables that give a `dask worker` (or `dask
+    scheduler`) of a cluster of one's own the same settings, as the README lists them."""
+    return {"DASK_" + key.upper().replace(".", "__").replace("-", "_"): str(value)
+            for key, value in WORKER_SETTINGS.items()}
 
 
 def dask_setup(worker: Any) -> None:

@@ -23,8 +23,8 @@ from hil.config import ConfigError, resolved_yaml
 from hil import build
 from hil.log import read_run
 from hil.summary import summarize
-from hil.sweep import (METRICS, SUMMARY_METRICS, SuccessCriteria, judge, load_sweep, read_results,
-                       run_point, set_path)
+from hil.sweep import (METRICS, SUMMARY_METRICS, WORKER_SETTINGS, SuccessCriteria, dask_client, judge,
+                       load_sweep, read_results, run_point, set_path, worker_environment)
 from hil.sweep_report import SweepReport, adaptation_effect, format_report
 
 ROBUSTNESS = REPO / "configs" / "sweeps" / "robustness.yaml"
@@ -248,6 +248,26 @@ def small_sweep(tmp_path_factory):
     return sweep, directory / "out", result
 
 
+def _worker_timers(dask_worker) -> dict:
+    import dask
+
+    return {"profile": dask.config.get("distributed.worker.profile.enabled"),
+            **{name: dask_worker.periodic_callbacks[name].callback_time for name in ("tick", "memory_monitor", "monitor")}}
+
+
+def test_embedded_workers_wake_up_rarely_and_the_readme_gives_a_cluster_the_same_settings():
+    """The embedded cluster's workers run with WORKER_SETTINGS (Dask's defaults wake a worker's
+    event loop every 20 ms and profile its one thread every 10 ms), and the README's recipe for
+    a cluster of one's own sets the same, as environment variables."""
+    with dask_client(workers=1) as client:
+        (timers,) = client.run(_worker_timers).values()
+    assert timers == {"profile": False, "tick": 500, "memory_monitor": 1000, "monitor": 2000}
+    assert len(WORKER_SETTINGS) == 4
+    readme = (REPO / "README.md").read_text()
+    for name, value in worker_environment().items():
+        assert f"{name}={value}" in readme
+
+
 def test_sweep_writes_one_row_per_run_and_the_resolved_sweep(small_sweep):
     sweep_path, out, result = small_sweep
     assert result.returncode == 0, result.stderr
@@ -391,6 +411,7 @@ def dask_cluster(tmp_path):
 
     def start(*args):
         process = subprocess.Popen([str(bin_dir / "dask"), *args], cwd=REPO, start_new_session=True,
+                                   env={**os.environ, **worker_environment()},  # as the README has it
                                    stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"dask{len(processes)}.log", "w"))
         processes.append(process)
         return process
