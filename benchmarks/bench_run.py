@@ -9,6 +9,12 @@ PYTHONDONTWRITEBYTECODE (so no run would leave the project's own bytecode behind
 run does elsewhere), the project's packages are byte-compiled once first. Prints every wall
 time (the process from start to exit), the median and the best, against the goals: with --log
 <= 1.5 s, without <= 1.2 s, for 25 s of simulated time.
+
+Then where the time of a run goes: the interpreter's start with the imports of the run's path (a
+process that only imports them), one run in this process (its build, ticks and stop) with the
+loop's own per-tick timing, and the compiled arithmetic of a tick alone (the controller's step
+at the preset's N rules and one plant step, timed call by call): what no Python around them
+can take below.
 """
 from __future__ import annotations
 
@@ -21,6 +27,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 GOALS_S = {"with --log": 1.5, "without --log": 1.2}
@@ -70,8 +78,55 @@ def main() -> None:
               f"{'met' if median <= goal else 'NOT met'}")
         print(f"{'':14s} CPU (user + system, with the writer process): median "
               f"{statistics.median(cpus[label]):.2f} s")
+    breakdown(repeats)
     print(f"load average at the end: {', '.join(f'{v:.1f}' for v in os.getloadavg())} "
           f"on {os.cpu_count()} CPUs")
+
+
+IMPORTS = "import hil.cli.run, hil.runtime, hil.summary, controller.adaptive_fuzzy, drivers.sim.driver"
+
+
+def _median_us(call, calls: int = 5000) -> float:
+    clock = time.perf_counter_ns
+    elapsed = []
+    for _ in range(calls):
+        start = clock()
+        call()
+        elapsed.append(clock() - start)
+    return statistics.median(elapsed) / 1e3
+
+
+def breakdown(repeats: int) -> None:
+    """Where the time of `crane-hil run configs/paper.yaml` (without --log) goes."""
+    sys.path.insert(0, str(REPO))
+    from hil import build, runtime
+    from hil.config import load_config
+
+    imports = statistics.median(wall([sys.executable, "-c", IMPORTS])[0] for _ in range(max(1, repeats)))
+    config = load_config(REPO / "configs" / "paper.yaml")
+    start = time.perf_counter()
+    outcome = runtime.run(config)
+    run_s = time.perf_counter() - start
+    timing = outcome.result.timing
+    tick_us = timing.phases["total"].quantile(0.5) * 1e6
+    controller = build.controller(config)
+    x_d, xdd_d = build.reference(config)(0.0)
+    x = np.asarray(config.plant.initial_state, dtype=float)
+    period = config.control_period_s
+    controller_us = _median_us(lambda: controller.step(x, x_d, xdd_d, period))
+    crane = build.driver(config, realtime=False).crane
+    crane.apply((0.1, 0.1))
+    plant_us = _median_us(lambda: crane.advance_to(crane.t + period))
+    compiled_s = timing.ticks * (controller_us + plant_us) * 1e-6
+    print("where the time of a run without --log goes:")
+    print(f"  interpreter start and the run's imports: {imports:.2f} s   (python -c '{IMPORTS}')")
+    print(f"  the run in this process (build, {timing.ticks} ticks, stop): {run_s:.2f} s; per tick "
+          f"(read, update, write) median {tick_us:.1f} us, {run_s / timing.ticks * 1e6:.1f} us all told")
+    print(f"  of a tick, the compiled arithmetic alone: controller step {controller_us:.1f} us "
+          f"(N = {controller.basis.n_rules} rules), plant step {plant_us:.1f} us: "
+          f"{compiled_s:.2f} s over the run")
+    print(f"  floor with no Python around the kernels at all: {imports + compiled_s:.2f} s "
+          f"(imports + compiled arithmetic), against the goal's {GOALS_S['without --log']:g} s")
 
 
 if __name__ == "__main__":

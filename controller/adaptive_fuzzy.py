@@ -94,6 +94,7 @@ STATE = np.dtype([  # the adaptive state besides Theta, updated in place by the 
     ("vartheta", float, (4, 4)),  # (48)
     ("robust_matrix", float, (4, 4)),  # R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))
     ("at_x", float, (12,)),  # [F_hat, G_hat row by row] at the last tick's state, (35)-(36)
+    ("norms", float, (2,)),  # ||Theta_f||, ||Theta_g|| after the last step (the loop logs them)
 ], align=True)
 
 
@@ -133,6 +134,7 @@ class AdaptiveFuzzyController:
         self._robust_matrix = self._state["robust_matrix"][0]
         self.F_hat = self._state["at_x"][0, :4]
         self.G_hat = self._state["at_x"][0, 4:].reshape(4, 2)
+        self._norms = self._state["norms"][0]
         # One throwaway step compiles the kernels (or loads them from numba's cache, some
         # 0.2 s) here rather than in a real-time loop's first tick.
         self.reset()
@@ -145,6 +147,7 @@ class AdaptiveFuzzyController:
         self._W[:4] = np.broadcast_to(self.initial.theta_f.reshape(4, -1), (4, n))
         self._W[4:] = np.broadcast_to(self.initial.G_hat.reshape(8, -1), (8, n))
         self.vartheta[:] = self.initial.vartheta
+        self._norms[:] = np.linalg.norm(self._W[:4]), np.linalg.norm(self._W[4:])
         # u_h + u_d = -(R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))) s: one matrix,
         # kept in step with vartheta, so (44) and (46) cost one product per tick.
         self._robust_matrix[:] = self._robust_gain + self._gains[0]["vartheta_scale"] * self.vartheta
@@ -163,18 +166,12 @@ class AdaptiveFuzzyController:
         """Theta_g as (4, 2, N): [q, r] is theta_gqr."""
         return self._W[4:].reshape(4, 2, -1)
 
-    def norm_theta_f(self) -> float:
-        w = self._W[:4].ravel()
-        return float(np.sqrt(w @ w))
-
-    def norm_theta_g(self) -> float:
-        w = self._W[4:].ravel()
-        return float(np.sqrt(w @ w))
-
     def adaptation(self) -> Adaptation:
         """The estimates' norms, vartheta and G_hat after the last step (arrays the next step
-        overwrites: copy them to keep them)."""
-        return Adaptation(self.norm_theta_f(), self.norm_theta_g(), self.vartheta, self.G_hat)
+        overwrites: copy them to keep them). The kernel sums the norms' squares as it writes
+        Theta, which a pass over its 12 N entries here would cost again every tick."""
+        norm_theta_f, norm_theta_g = self._norms.tolist()
+        return Adaptation(norm_theta_f, norm_theta_g, self.vartheta, self.G_hat)
 
     def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
         """The control u (2,) for the estimated state x (8,), then adapt over dt seconds."""
@@ -185,7 +182,7 @@ class AdaptiveFuzzyController:
 def _step(W, state, gains, xi, e, xdd_d, dt):
     """One tick of the law, compiled: (35)-(36), (41), (44)-(46) into the returned u (2,), then
     one Euler step of (48)-(50) with (62)-(63), updating W (Theta, (12, N)) and the STATE
-    record in place. gains is a GAINS record, xi the basis (34) at the estimated state (N,),
+    record in place (its norms: of Theta_f and Theta_g after the step). gains is a GAINS record, xi the basis (34) at the estimated state (N,),
     e = x - x_d (8,), xdd_d the references' second derivatives (4,), dt the step (s).
 
     The 4-vector arithmetic is written out in loops, which compiled code runs faster than any
@@ -233,14 +230,18 @@ def _step(W, state, gains, xi, e, xdd_d, dt):
     if norm_sq >= alpha_f and outward > 0.0:
         pull = (norm_sq - alpha_f) / (gains.sigma_f * norm_sq) * outward
     n = xi.size
+    stepped_f = 0.0  # ||Theta_f||^2 after the step
     for q in range(4):  # (49)
         keep = 1.0 - gamma_f[q] * dt * pull
         rate = s[q] * gamma_f[q] * dt
         for j in range(n):
-            W[q, j] = W[q, j] * keep + rate * xi[j]
+            value = W[q, j] * keep + rate * xi[j]
+            W[q, j] = value
+            stepped_f += value * value
     # (50) with (63): a rule outside [b, c] that would step further out moves less, fading to
     # no step at the margin sigma_g (and back inside beyond it).
     sigma_g = gains.sigma_g
+    stepped_g = 0.0  # ||Theta_g||^2 after the step
     for row in range(8):
         rate = s[row // 2] * (gains.gamma_g[row // 2] * dt) * u[row % 2]
         high, low = gains.G_upper[row], gains.G_lower[row]
@@ -252,7 +253,10 @@ def _step(W, state, gains, xi, e, xdd_d, dt):
                 factor = min(1.0, 1.0 + (high - value) / sigma_g)
             elif rate < 0.0 and value < low:
                 factor = min(1.0, 1.0 + (value - low) / sigma_g)
-            theta[j] = value + rate * factor * xi[j]
+            value += rate * factor * xi[j]
+            theta[j] = value
+            stepped_g += value * value
+    state.norms[0], state.norms[1] = np.sqrt(stepped_f), np.sqrt(stepped_g)
     return u
 
 

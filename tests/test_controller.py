@@ -310,14 +310,14 @@ def test_projections_keep_the_estimates_bounded(config_with, paper_config, one_b
     G0 = np.array(paper_config.adaptive_fuzzy.initial.G_hat)
     # One Euler step of (50) at most: gamma_g dt |s| |u| max(xi), well under 1e-2 here.
     assert g_box_excess(controller, G0) <= 1e-2
-    assert controller.norm_theta_f() ** 2 <= ALPHA_F + SIGMA_F + 1e-3
+    assert controller.adaptation().norm_theta_f ** 2 <= ALPHA_F + SIGMA_F + 1e-3
 
 
 def test_without_projection_the_same_drive_leaves_those_bounds(config_with, paper_config, one_blas_thread):
     controller = drive(projection_controller(config_with, paper_config, tight=False))
     G0 = np.array(paper_config.adaptive_fuzzy.initial.G_hat)
     assert g_box_excess(controller, G0) > 0.5
-    assert controller.norm_theta_f() ** 2 > ALPHA_F + SIGMA_F + 1.0
+    assert controller.adaptation().norm_theta_f ** 2 > ALPHA_F + SIGMA_F + 1.0
 
 
 # --- The compiled kernel's inputs ----------------------------------------------------------------

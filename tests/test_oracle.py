@@ -34,6 +34,10 @@ def _compare(fast, oracle, steps=STEPS):
     np.testing.assert_allclose(fast.theta_f, oracle.theta_f, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.theta_g, oracle.theta_g, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.vartheta, oracle.vartheta, rtol=0, atol=1e-9)
+    # The norms the loop logs, which the kernel sums as it writes Theta.
+    adaptation = fast.adaptation()
+    assert adaptation.norm_theta_f == pytest.approx(np.linalg.norm(oracle.theta_f), rel=1e-9)
+    assert adaptation.norm_theta_g == pytest.approx(np.linalg.norm(oracle.theta_g), rel=1e-9)
 
 
 @pytest.mark.parametrize("preset", ["configs/paper.yaml", "configs/tuned.yaml"])
