@@ -8,9 +8,10 @@ N points (default 6) spread over SWEEP (default configs/sweeps/robustness.yaml, 
 run through the same calls as `crane-hil sweep` (hil.sweep.run_sweep into a scratch directory),
 in-process, split over two plain processes side by side (no Dask: what this machine gives two
 runs at once, the ceiling of two workers), and on four clusters: embedded with 1 and with 2
-workers, and two external schedulers with 1 and 2 `dask worker` processes (with the README's
-settings for a cluster's workers). Every round (default 3) runs the N points on each of the
-six, in an order rotated from round to round, so that each ratio compares
+workers (and with 2 whose workers keep Dask's default settings, not hil.sweep.WORKER_SETTINGS:
+`emb. 2 Dask`), and two external schedulers with 1 and 2 `dask worker` processes (with the
+README's settings for a cluster's workers). Every round (default 3) runs the N points on each
+of the seven, in an order rotated from round to round, so that each ratio compares
 measurements taken minutes apart on a machine whose load from others changes: each ratio is
 the median over the rounds of that round's ratio. CPU seconds (user + system, of every process
 the sweep uses) depend less on that load than wall times do. The external cluster's processes
@@ -99,10 +100,10 @@ def _external(scratch: Path, workers: int):
 
 
 @contextmanager
-def _embedded(workers: int):
+def _embedded(workers: int, worker_settings: dict | None = None):
     """The embedded cluster of `crane-hil sweep --workers N`; its scheduler and nannies run in
-    this process."""
-    with dask_client(workers=workers) as client:
+    this process. With `worker_settings` {}, its workers keep Dask's default settings."""
+    with dask_client(workers=workers, worker_settings=worker_settings) as client:
         yield client, []
 
 
@@ -180,6 +181,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as scratch:
         openers = {"embedded 1": (1, lambda: _embedded(1)), "embedded 2": (2, lambda: _embedded(2)),
+                   "emb. 2 Dask": (2, lambda: _embedded(2, worker_settings={})),
                    "external 1": (1, lambda: _external(Path(scratch), 1)),
                    "external 2": (2, lambda: _external(Path(scratch), 2))}
         labels = ["in-process", "2 processes", *openers]
@@ -231,6 +233,8 @@ def main() -> None:
           f"(no Dask: the ceiling of two workers here)")
     for kind in ("embedded", "external"):
         print(f"{kind}: 2 workers / 1 worker: {ratio(f'{kind} 1', f'{kind} 2'):.2f}x runs/s (median of the rounds)")
+    print(f"embedded, 2 workers with WORKER_SETTINGS / with Dask's defaults ('emb. 2 Dask'): "
+          f"{ratio('emb. 2 Dask', 'embedded 2'):.2f}x runs/s")
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
 
 

@@ -575,10 +575,13 @@ def prepare_directory(sweep: Sweep, directory: Path, resume: bool) -> ResultStor
 
 
 @contextmanager
-def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
+def dask_client(workers: int | None = None, scheduler: str | None = None,
+                worker_settings: dict[str, Any] | None = None) -> Iterator[Any]:
     """A Dask client: of an embedded LocalCluster of `workers` processes (default: one per core)
-    on 127.0.0.1 with no dashboard, or of the cluster whose scheduler is at `scheduler`.
-    Processes, not threads: the control loop holds the GIL for most of a run."""
+    on 127.0.0.1 with no dashboard, its workers' Dask settings `worker_settings` (default
+    WORKER_SETTINGS; benchmarks/bench_sweep.py compares Dask's own), or of the cluster whose
+    scheduler is at `scheduler`. Processes, not threads: the control loop holds the GIL for
+    most of a run."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -591,7 +594,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     # its row.
     import dask
 
-    with dask.config.set(WORKER_SETTINGS):  # the nannies hand the config to their workers
+    settings = WORKER_SETTINGS if worker_settings is None else worker_settings
+    with dask.config.set(settings):  # the nannies hand the config to their workers
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR,
