@@ -105,29 +105,34 @@ def breakdown(repeats: int) -> None:
     imports = statistics.median(wall([sys.executable, "-c", IMPORTS])[0] for _ in range(max(1, repeats)))
     config = load_config(REPO / "configs" / "paper.yaml")
     start = time.perf_counter()
+    crane = build.driver(config, realtime=False).crane
+    controller = build.controller(config)
+    first_build = time.perf_counter() - start
+    start = time.perf_counter()
     outcome = runtime.run(config)
     run_s = time.perf_counter() - start
     timing = outcome.result.timing
     tick_us = timing.phases["total"].quantile(0.5) * 1e6
-    controller = build.controller(config)
     x_d, xdd_d = build.reference(config)(0.0)
     x = np.asarray(config.plant.initial_state, dtype=float)
     period = config.control_period_s
     controller_us = _median_us(lambda: controller.step(x, x_d, xdd_d, period))
-    crane = build.driver(config, realtime=False).crane
     crane.apply((0.1, 0.1))
     plant_us = _median_us(lambda: crane.advance_to(crane.t + period))
     compiled_s = timing.ticks * (controller_us + plant_us) * 1e-6
     print("where the time of a run without --log goes:")
     print(f"  interpreter start and the run's imports: {imports:.2f} s   (python -c '{IMPORTS}')")
-    print(f"  the run in this process (build, {timing.ticks} ticks, stop): {run_s:.2f} s; per tick "
-          f"(read, update, write) median {tick_us:.1f} us, {run_s / timing.ticks * 1e6:.1f} us all told")
+    print(f"  the first build of the plant and the controller: {first_build:.2f} s (numba loads the "
+          f"cached kernels, and through numba.np.arraymath imports scipy.linalg)")
+    print(f"  the run in this process (build, {timing.ticks} ticks, stop): {run_s:.2f} s, "
+          f"{run_s / timing.ticks * 1e6:.1f} us a tick; the loop's read, update and write of a tick: "
+          f"median {tick_us:.1f} us")
     print(f"  of a tick, the compiled arithmetic alone: controller step {controller_us:.1f} us "
           f"(N = {controller.basis.n_rules} rules), plant step {plant_us:.1f} us: "
           f"{compiled_s:.2f} s over the run")
-    print(f"  floor with no Python around the kernels at all: {imports + compiled_s:.2f} s "
-          f"(imports + compiled arithmetic), against the goal's {GOALS_S['without --log']:g} s")
-
+    floor = imports + first_build + compiled_s
+    print(f"  floor with no Python around the kernels at all: {floor:.2f} s (imports, first build, "
+          f"compiled arithmetic), against the goal's {GOALS_S['without --log']:g} s")
 
 if __name__ == "__main__":
     main()
