@@ -144,7 +144,10 @@ def test_the_driver_counts_and_ignores_every_bad_frame(tmp_path):
     crane = raw_bus(config)
     driver = build.driver(config, realtime=True)
     never = (7777, 7777, 7777, 7777, 7777)  # the counts of every bad encoder frame
-    sequences, status_counters = itertools.count(), itertools.count()
+    # From 416 (0x1A0): the sequences of this test, and the 100 back of its skipped case, keep
+    # one high byte, which EncoderB's checksum covers: so that case's EncoderB fails on its
+    # counter, as its EncoderA does, not on its checksum.
+    sequences, status_counters = itertools.count(416), itertools.count()
     sent = []  # (sequence, counts) of the good samples
 
     def status(state, counter=None):

@@ -192,6 +192,19 @@ def decoded(frame: can.Message) -> Frame:
     return result
 
 
+def decoded_halves(counts, sequence) -> tuple[Frame, Frame]:
+    """A sample's EncoderA and EncoderB as a receiver decodes them: one checker, the samples
+    before it first, each A right before its B (EncoderB's checksum covers the high byte of
+    the sequence of the EncoderA before it)."""
+    checker = FrameChecker()
+    for back in range(E2E_MIN_OK + 1, 0, -1):
+        for frame in encode_encoder_frames(counts, sequence - back):
+            checker.check(frame)
+    first, second = (checker.check(frame) for frame in encode_encoder_frames(counts, sequence))
+    assert first is not None and second is not None, checker.errors
+    return first, second
+
+
 def with_counter(frame: can.Message, counter: int) -> can.Message:
     """The frame with another counter (its checksum made right again)."""
     codec = CODECS[DATABASE.get_message_by_frame_id(frame.arbitration_id).name]
@@ -257,12 +270,12 @@ encoder_counts = st.tuples(*(st.integers(*COUNT_RANGE[channel]) for channel in E
 
 @given(counts=encoder_counts, sequence=counters)
 def test_encoder_frames_round_trip_every_count_in_range(counts, sequence):
-    first, second = encode_encoder_frames(counts, sequence)
+    first, second = decoded_halves(counts, sequence)
     assembler = EncoderAssembler()
-    assert assembler.add(decoded(first)) is None
-    sample = assembler.add(decoded(second))
+    assert assembler.add(first) is None
+    sample = assembler.add(second)
     assert sample == (sequence % 2**16, counts)
-    assert decoded(second).signals["sequence"] == sequence % 256
+    assert second.signals["sequence"] == sequence % 256
 
 
 @pytest.mark.parametrize("channel", ENCODER_CHANNELS)
@@ -568,7 +581,8 @@ def test_the_compiled_codecs_encode_and_decode_as_cantools_does(name):
             values[signal.name] = raw * signal.scale + signal.offset if signal.scale != 1 else raw
         data = codec.encode(values)
         expected = bytearray(message.encode({**values, "checksum": 0}))
-        expected[0] = checksum(bytes(expected[1:]), message.frame_id)
+        sequence_high = values["sequence"] >> 8 if name == "EncoderB" else None  # not in the frame
+        expected[0] = checksum(bytes(expected[1:]), message.frame_id, sequence_high)
         assert data == expected
         decoded_values, problem = codec.decode(bytes(data))
         assert problem is None
@@ -628,18 +642,13 @@ def test_random_frames_never_raise_and_only_valid_ones_are_decoded(frames):
 # --- pairing the encoder halves -----------------------------------------------------------------
 
 
-def halves(counts, sequence):
-    first, second = encode_encoder_frames(counts, sequence)
-    return decoded(first), decoded(second)
-
-
 SAMPLE_5 = (100, 200, 9000, -3, 4)
 SAMPLE_6 = (101, 199, 9001, -2, 5)
 
 
 def test_an_encoder_a_and_the_encoder_b_after_it_pair():
     assembler = EncoderAssembler()
-    first, second = halves(SAMPLE_5, 5)
+    first, second = decoded_halves(SAMPLE_5, 5)
     assert assembler.add(first) is None
     assert assembler.add(second) == (5, SAMPLE_5)
     assert assembler.latest == (5, SAMPLE_5)
@@ -648,7 +657,7 @@ def test_an_encoder_a_and_the_encoder_b_after_it_pair():
 def test_an_encoder_b_before_its_a_is_dropped():
     """The sender sends A first: a B with no A waiting is none of a sample's (a forged one, say)."""
     assembler = EncoderAssembler()
-    first, second = halves(SAMPLE_5, 5)
+    first, second = decoded_halves(SAMPLE_5, 5)
     assert assembler.add(second) is None
     assert assembler.add(first) is None
     assert (assembler.latest, assembler.incomplete) == (None, 1)
@@ -656,7 +665,7 @@ def test_an_encoder_b_before_its_a_is_dropped():
 
 def test_the_newest_complete_sample_wins():
     assembler = EncoderAssembler()
-    for frame in (*halves(SAMPLE_5, 5), *halves(SAMPLE_6, 6)):
+    for frame in (*decoded_halves(SAMPLE_5, 5), *decoded_halves(SAMPLE_6, 6)):
         assembler.add(frame)
     assert assembler.latest == (6, SAMPLE_6)
     assert (assembler.completed, assembler.incomplete) == (2, 0)
@@ -664,8 +673,8 @@ def test_the_newest_complete_sample_wins():
 
 def test_halves_of_different_samples_are_never_combined():
     assembler = EncoderAssembler()
-    a5, _ = halves(SAMPLE_5, 5)  # sample 5 lost its EncoderB
-    a6, b6 = halves(SAMPLE_6, 6)
+    a5, _ = decoded_halves(SAMPLE_5, 5)  # sample 5 lost its EncoderB
+    a6, b6 = decoded_halves(SAMPLE_6, 6)
     assert assembler.add(a5) is None
     assert assembler.add(b6) is None  # not with a5: both are dropped
     assert assembler.latest is None
@@ -675,12 +684,36 @@ def test_halves_of_different_samples_are_never_combined():
 
 def test_sequences_256_apart_pair_only_their_own_halves():
     assembler = EncoderAssembler()
-    a3, _ = halves(SAMPLE_5, 3)
-    a259, b259 = halves(SAMPLE_6, 259)  # EncoderB carries 259 mod 256 = 3
+    a3, _ = decoded_halves(SAMPLE_5, 3)
+    a259, b259 = decoded_halves(SAMPLE_6, 259)  # EncoderB carries 259 mod 256 = 3
     assembler.add(a3)
     assembler.add(a259)  # supersedes a3 before b259 arrives
     assert assembler.add(b259) == (259, SAMPLE_6)
     assert assembler.incomplete == 1
+
+
+def test_a_replayed_encoder_b_with_the_live_low_byte_does_not_pair():
+    """A recording's EncoderB 256 samples old carries the live sample's low byte and the next
+    counter of the EncoderB stream. Slipped in between the live EncoderA and its EncoderB (a
+    replay tool left running; seen under load in test_can_security's replay test), it paired
+    with the live EncoderA, until EncoderB's checksum covered the sequence's high byte."""
+    checker, assembler = FrameChecker(), EncoderAssembler()
+    live = 1000
+
+    def receive(frame):
+        accepted = checker.check(frame)
+        if accepted is not None:
+            assembler.add(accepted)
+
+    for sequence in range(live - E2E_MIN_OK - 1, live):
+        for frame in encode_encoder_frames(SAMPLE_5, sequence):
+            receive(frame)
+    first, second = encode_encoder_frames(SAMPLE_6, live)
+    _, replayed = encode_encoder_frames((0, 0, 0, 0, 0), live - 256)
+    for frame in (first, replayed, second):
+        receive(frame)
+    assert assembler.latest == (live, SAMPLE_6)
+    assert checker.errors_by_message["EncoderB"] == {"bad_checksum": 1}
 
 
 def test_other_frames_are_ignored_by_the_assembler():

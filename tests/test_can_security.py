@@ -24,7 +24,7 @@ import pytest
 
 from conftest import REPO
 from drivers.base import DriverError
-from drivers.can.protocol import DATABASE, checksum
+from drivers.can.protocol import DATABASE, checksum, frame_bits
 from hil.config import load_config
 from hil.log import read_run
 from hil import build
@@ -38,6 +38,11 @@ FLOOD_S = 10.0
 # checksums only: a stop request is obeyed by
 # design, so a forged one that passes would only stop the run, and the flood is to test motion.
 CHECKSUM_FIXED = 0.01
+# A 1 Mbit/s bus carries at most this many 8-byte frames a second (135 bits each, worst-case
+# stuffing): the flood sends no faster than a real bus could. Unpaced, on a quiet host it sent
+# some 20,000 a second, and its forged EStops (1 in 256 checksums, 1 in 16 counters) then
+# stopped every run before its drives enabled.
+BUS_FRAMES_PER_S = 1e6 / frame_bits(8)
 
 
 def millivolt_pairs(voltages) -> set[tuple[int, int]]:
@@ -45,7 +50,8 @@ def millivolt_pairs(voltages) -> set[tuple[int, int]]:
 
 
 class Flood:
-    """A thread sending random frames on every ID of the DBC (both nodes'), as fast as it can."""
+    """A thread sending random frames on every ID of the DBC (both nodes'), as fast as a
+    1 Mbit/s bus carries them (or the host lets it, if slower)."""
 
     def __init__(self, bus: can.BusABC, seed: int = 11):
         self.bus = bus
@@ -73,7 +79,8 @@ class Flood:
                     data[0] = checksum(bytes(data[1:]), frame_id)
                 self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
                 self.sent += 1
-            time.sleep(0)  # let the nodes' threads have the interpreter
+            ahead = self.sent / BUS_FRAMES_PER_S - (time.monotonic() - started)
+            time.sleep(max(0.0, ahead))  # and the nodes' threads have the interpreter
         self.seconds = time.monotonic() - started
 
     @property
@@ -86,7 +93,7 @@ def test_a_flood_of_random_frames_on_every_id_never_moves_the_motors(tmp_path):
     ends on a fault (a forged sample caught by the speed limit, say: the fault path is the
     designed answer to a forged stream) a new run enables the drives again, so that they spend
     the flood enabled. Measured here (2 shared cores, a loaded VM), in one process with the loop
-    and the emulator: the rate printed, about 7 kHz (7349 frames/s in one run)."""
+    and the emulator: the rate printed, at most the bus's 7407 frames/s (BUS_FRAMES_PER_S)."""
     config = can_config(tmp_path)
     emulator = emulator_for(config, RecordingLog())
     flood = Flood(raw_bus(config))
@@ -191,13 +198,21 @@ def test_recorded_traffic_replayed_is_refused_by_both_nodes_and_alone_ends_the_r
     # 1. A run, recorded.
     emulator = start_emulator(config_path, bus, tmp_path / "truth-1.mcap", wrap)
     try:
-        logger = subprocess.Popen(wrap(python_can_tool("logger", bus, "-f", recording)),
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # The logger's output goes to a file, not a pipe nobody reads until it ends: a pipe
+        # that fills would block it in a write, the SIGINT below still unanswered.
+        logger_output = tmp_path / "logger.out"
+        with open(logger_output, "w") as output:
+            logger = subprocess.Popen(wrap(python_can_tool("logger", bus, "-f", recording)),
+                                      stdout=output, stderr=subprocess.STDOUT)
         recorded = subprocess.run(wrap(crane_hil("run", config_path, *bus.flags, "--duration", 3,
                                                  "--log", tmp_path / "recorded.mcap")),
                                   cwd=REPO, capture_output=True, text=True, timeout=300)
         logger.send_signal(signal.SIGINT)
-        logger.communicate(timeout=60)
+        try:
+            logger.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            logger.kill()
+            pytest.fail(f"can.logger did not end on SIGINT: {logger_output.read_text()[-2000:]}")
         assert recorded.returncode == 0, recorded.stderr
         assert len(recording.read_text().splitlines()) > 3 * 2000  # the run's commands and samples
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 import yaml
 
@@ -376,26 +377,45 @@ def test_sweep_refuses_a_directory_with_results_unless_resumed(small_sweep, tmp_
 def test_ctrl_c_keeps_the_rows_done_and_resume_runs_only_the_rest(tmp_path):
     """Ctrl-C: exit 130 with the rows done so far in DIR and no worker's traceback; --resume
     runs the rest and leaves the first rows as they were."""
+    points = 16
     sweep = write_sweep(tmp_path / "sweep.yaml", controllers=["lqr"], duration_s=3,
-                        axes={"plant.parameters.L": [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65]})
+                        axes={"plant.parameters.L": [round(0.3 + 0.02 * k, 2) for k in range(points)]})
     out = tmp_path / "out"
     # In a process group of its own, as a terminal's foreground job: Ctrl-C signals the whole
     # group, the embedded cluster's worker processes too.
     process = start_cli("sweep", sweep, "-o", out, "--workers", 1, start_new_session=True)
     wait_for_rows(out, 1, process)
+    # The worker is held still until the client has taken the signal: a host pause of the
+    # client could otherwise let the worker finish every run before the client hears of the
+    # first (seen under load: the Ctrl-C then found a finished sweep). The client's stop
+    # closes the cluster, so the worker goes on once the client says it was interrupted.
+    workers = psutil.Process(process.pid).children(recursive=True)
+    for worker in workers:
+        worker.suspend()
     os.killpg(process.pid, signal.SIGINT)
-    _, stderr = process.communicate(timeout=120)
+    lines = []
+    try:
+        for line in process.stderr:
+            lines.append(line)
+            if line.startswith("interrupted"):
+                break
+    finally:
+        for worker in workers:
+            if worker.is_running():
+                worker.resume()
+    _, rest = process.communicate(timeout=120)
+    stderr = "".join(lines) + rest
     assert process.returncode == 130, stderr
     assert "--resume" in stderr, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     before = {row["id"]: row for row in read_results(out)}
-    assert 1 <= len(before) < 8
+    assert 1 <= len(before) < points
 
     result = cli("sweep", sweep, "-o", out, "--resume")
     assert result.returncode == 0, result.stderr
     assert f"{len(before)} already in {out}" in result.stderr
     after = read_results(out)
-    assert sorted(row["id"] for row in after) == [f"{p:05d}-lqr" for p in range(8)]
+    assert sorted(row["id"] for row in after) == [f"{p:05d}-lqr" for p in range(points)]
     for row in after:
         if row["id"] in before:
             assert row == before[row["id"]]  # kept as it was, not run again

@@ -9,7 +9,8 @@ authors, with what each check guarantees and what it does not.
 
 Every frame has its checksum in byte 0 and a rolling counter right after it, the places
 AUTOSAR's E2E profiles 1 and 2 use: 4 bits in most frames; in the encoder frames the sample's
-sequence is the counter (16 bits in EncoderA, its low 8 bits in EncoderB).
+sequence is the counter (16 bits in EncoderA, its low 8 bits in EncoderB, whose checksum covers
+the high 8).
 
 The frames are packed and unpacked by codecs compiled from the DBC once at import
 (`MessageCodec`: shifts and masks on one integer per frame), not through cantools per frame: the
@@ -103,17 +104,23 @@ def _crc8_of_each_byte() -> list[int]:
 _CRC8_STEP = _crc8_of_each_byte()
 
 
-def checksum(payload_without_checksum: bytes | bytearray, frame_id: int) -> int:
+def checksum(payload_without_checksum: bytes | bytearray, frame_id: int, sequence_high: int | None = None) -> int:
     """CRC-8 SAE J1850 over the frame ID and the payload bytes after the checksum byte.
 
     The data ID is the 11-bit frame ID as two bytes, low byte first (as E2E profile 1 with both
-    ID bytes), so a payload sent under the wrong ID fails the check. For each byte b of
-    [id & 0xFF, id >> 8, payload[1], ..., payload[DLC-1]]: register ^= b, then 8 times: shift
-    left one bit, XOR 0x1D if a 1 fell out. The register starts at 0xFF; the checksum is the
-    register XOR 0xFF at the end.
+    ID bytes), so a payload sent under the wrong ID fails the check. EncoderB's data ID also
+    holds `sequence_high`, the high byte of its sample's 16-bit sequence, which the frame does
+    not carry (it has room for the low byte only): the receiver takes it from the EncoderA just
+    before, so an EncoderB pairs only with the EncoderA of its own sample, not with another
+    whose sequence shares its low byte (a replay's, 256 samples earlier or later). For each
+    byte b of [id & 0xFF, id >> 8, (sequence_high,) payload[1], ..., payload[DLC-1]]: register
+    ^= b, then 8 times: shift left one bit, XOR 0x1D if a 1 fell out. The register starts at
+    0xFF; the checksum is the register XOR 0xFF at the end.
     """
     step = _CRC8_STEP
     register = step[step[CRC8_INITIAL ^ (frame_id & 0xFF)] ^ (frame_id >> 8)]
+    if sequence_high is not None:
+        register = step[register ^ sequence_high]
     for byte in payload_without_checksum:
         register = step[register ^ byte]
     return register ^ CRC8_FINAL_XOR
@@ -178,11 +185,15 @@ class MessageCodec:
         self.counter_start = counter.start
         self.counter_mask = counter.mask
         self.counter_modulus = counter.mask + 1
+        # A sample sequence narrower than the sample's own (EncoderB's low byte): its checksum
+        # covers the sequence's high byte too (see `checksum`).
+        self.sequence_high_in_checksum = counter.name == "sequence" and self.counter_modulus < SEQUENCE_MODULUS
 
     def encode(self, values: dict[str, Any]) -> bytearray:
         """The frame's bytes for `values` (physical; enum names or codes), the checksum filled in.
 
-        The counter may be free-running: the frame carries it modulo its width. Every signal but
+        The counter may be free-running: the frame carries it modulo its width (and EncoderB's
+        checksum the high byte of its 16 bits). Every signal but
         the checksum must be given.
         """
         word = 0
@@ -196,7 +207,8 @@ class MessageCodec:
                 raw = self._raw(field, value)
             word |= (raw & field.mask) << field.start
         data = bytearray(word.to_bytes(self.length, "little"))
-        data[0] = checksum(data[1:], self.frame_id)
+        sequence_high = (values[self.counter_signal] >> 8) & 0xFF if self.sequence_high_in_checksum else None
+        data[0] = checksum(data[1:], self.frame_id, sequence_high)
         return data
 
     def _raw(self, field: SignalLayout, value: Any) -> int:
@@ -417,6 +429,9 @@ class FrameChecker:
         self.lost: Counter[str] = Counter()  # frames missing from a wide sequence's steps
         self.starting: Counter[str] = Counter()  # frames of a stream's start, before it is trusted
         self.changes: list[StreamChange] = []
+        # The high byte of the sequence of the newest EncoderA in sequence: EncoderB's checksum
+        # covers it (see `checksum`). None before the first: an EncoderB then fails its checksum.
+        self._sequence_high: int | None = None
 
     def state(self, message_name: str) -> str:
         """The E2E state of a message's stream: "init" until its first frame, then as above."""
@@ -448,9 +463,15 @@ class FrameChecker:
         data = bytes(frame.data)
         if len(data) != codec.length:
             return _Rejection("wrong_length", codec)
-        if data[0] != checksum(data[1:], codec.frame_id):
+        if codec.sequence_high_in_checksum:
+            if self._sequence_high is None or data[0] != checksum(data[1:], codec.frame_id, self._sequence_high):
+                return _Rejection("bad_checksum", codec)
+        elif data[0] != checksum(data[1:], codec.frame_id):
             return _Rejection("bad_checksum", codec)
-        problem = self._follow_counter(codec, codec.counter_of(data))
+        counter = codec.counter_of(data)
+        problem = self._follow_counter(codec, counter)
+        if codec.name == ENCODER_MESSAGES[0] and problem not in ("repeated_counter", "skipped_counter"):
+            self._sequence_high = counter >> 8  # an EncoderA in sequence: its EncoderB comes next
         if problem == "starting":
             return None
         if problem is not None:
@@ -528,8 +549,9 @@ class EncoderAssembler:
 
     EncoderA carries the sample's 16-bit sequence, EncoderB its low 8 bits, and the sender sends
     them back to back, A first: a pair is an EncoderA and the EncoderB that comes next with the
-    same low 8 bits. A B without its A waiting is dropped, so a forged B pairs only if it slips
-    between a real A and its B. `latest` is the newest complete sample; each completed pair
+    same low 8 bits. A B without its A waiting is dropped, and the FrameChecker has checked a
+    B's checksum, which covers the high 8 bits, against the A before it: a forged or replayed B
+    pairs only if it slips between a real A and its B with that sample's whole sequence. `latest` is the newest complete sample; each completed pair
     replaces it, so a reader always takes the newest and nothing queues up. Halves of different
     samples are never combined: an A waits for its B until a newer A replaces it, or a B of
     another sample drops it; each half left without its partner counts as `incomplete`.
