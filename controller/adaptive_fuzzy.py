@@ -182,8 +182,9 @@ class AdaptiveFuzzyController:
 def _step(W, state, gains, xi, e, xdd_d, dt):
     """One tick of the law, compiled: (35)-(36), (41), (44)-(46) into the returned u (2,), then
     one Euler step of (48)-(50) with (62)-(63), updating W (Theta, (12, N)) and the STATE
-    record in place (its norms: of Theta_f and Theta_g after the step). gains is a GAINS record, xi the basis (34) at the estimated state (N,),
-    e = x - x_d (8,), xdd_d the references' second derivatives (4,), dt the step (s).
+    record in place (its norms: of Theta_f and Theta_g after the step). gains is a GAINS
+    record, xi the basis (34) at the estimated state (N,), e = x - x_d (8,), xdd_d the
+    references' second derivatives (4,), dt the step (s).
 
     The 4-vector arithmetic is written out in loops, which compiled code runs faster than any
     array expression.

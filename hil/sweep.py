@@ -607,8 +607,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
 # A worker runs one lockstep run at a time in its one thread, which holds the interpreter lock
 # for most of the run; everything else in the worker process wakes up on the same lock: Dask's
 # statistical profiler every 10 ms, its event-loop tick every 20 ms, the memory monitor every
-# 100 ms. Less often is plenty for a task that takes seconds (measured with
-# benchmarks/bench_sweep.py: some 10 % more runs per second with two workers on two cores).
+# 100 ms. Less often is plenty for a task that takes seconds (two workers on two cores took
+# 19.7 s against 22.0 s for the same 24 runs; benchmarks/bench_sweep.py's `emb. 2 Dask` row).
 WORKER_SETTINGS = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "500ms",

@@ -193,8 +193,7 @@ class MessageCodec:
         """The frame's bytes for `values` (physical; enum names or codes), the checksum filled in.
 
         The counter may be free-running: the frame carries it modulo its width (and EncoderB's
-        checksum the high byte of its 16 bits). Every signal but
-        the checksum must be given.
+        checksum the high byte of its 16 bits). Every signal but the checksum must be given.
         """
         word = 0
         for field in self._fields:
@@ -551,8 +550,9 @@ class EncoderAssembler:
     them back to back, A first: a pair is an EncoderA and the EncoderB that comes next with the
     same low 8 bits. A B without its A waiting is dropped, and the FrameChecker has checked a
     B's checksum, which covers the high 8 bits, against the A before it: a forged or replayed B
-    pairs only if it slips between a real A and its B with that sample's whole sequence. `latest` is the newest complete sample; each completed pair
-    replaces it, so a reader always takes the newest and nothing queues up. Halves of different
+    pairs only if it slips between a real A and its B with that sample's whole sequence.
+    `latest` is the newest complete sample; each completed pair replaces it, so a reader
+    always takes the newest and nothing queues up. Halves of different
     samples are never combined: an A waits for its B until a newer A replaces it, or a B of
     another sample drops it; each half left without its partner counts as `incomplete`.
     """
