@@ -389,9 +389,9 @@ def test_ctrl_c_keeps_the_rows_done_and_resume_runs_only_the_rest(tmp_path):
     # client could otherwise let the worker finish every run before the client hears of the
     # first (seen under load: the Ctrl-C then found a finished sweep). The client's stop
     # closes the cluster, so the worker goes on once the client says it was interrupted.
-    workers = psutil.Process(process.pid).children(recursive=True)
-    for worker in workers:
-        worker.suspend()
+    children = psutil.Process(process.pid).children(recursive=True)  # the worker and its helpers
+    for child in children:
+        child.suspend()
     os.killpg(process.pid, signal.SIGINT)
     lines = []
     try:
@@ -400,9 +400,9 @@ def test_ctrl_c_keeps_the_rows_done_and_resume_runs_only_the_rest(tmp_path):
             if line.startswith("interrupted"):
                 break
     finally:
-        for worker in workers:
-            if worker.is_running():
-                worker.resume()
+        for child in children:
+            if child.is_running():
+                child.resume()
     _, rest = process.communicate(timeout=120)
     stderr = "".join(lines) + rest
     assert process.returncode == 130, stderr
