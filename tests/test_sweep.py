@@ -387,24 +387,24 @@ def test_ctrl_c_keeps_the_rows_done_and_resume_runs_only_the_rest(tmp_path):
     wait_for_rows(out, 1, process)
     # The worker is held still until the client has taken the signal: a host pause of the
     # client could otherwise let the worker finish every run before the client hears of the
-    # first (seen under load: the Ctrl-C then found a finished sweep). The client's stop
-    # closes the cluster, so the worker goes on once the client says it was interrupted.
+    # first (seen under load: the Ctrl-C then found a finished sweep). The client, interrupted,
+    # writes its rows once more (a new file, renamed over the old) before it closes the
+    # cluster, which needs the worker going again: that new file is the cue.
+    results = out / "results.parquet"
+    flushed = results.stat().st_ino
     children = psutil.Process(process.pid).children(recursive=True)  # the worker and its helpers
     for child in children:
         child.suspend()
     os.killpg(process.pid, signal.SIGINT)
-    lines = []
     try:
-        for line in process.stderr:
-            lines.append(line)
-            if line.startswith("interrupted"):
-                break
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and process.poll() is None and results.stat().st_ino == flushed:
+            time.sleep(0.05)
     finally:
         for child in children:
             if child.is_running():
                 child.resume()
-    _, rest = process.communicate(timeout=120)
-    stderr = "".join(lines) + rest
+    _, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
     assert "--resume" in stderr, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
