@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,13 @@ import yaml
 from hil.config import Config, load_config
 from hil.log import read_run
 from netns import LoopbackNamespace, NamespaceUnavailable, refuse_udp_multicast_off_loopback
+
+# The tests' Ctrl-C (a SIGINT to a child: `crane-hil sweep`, python-can's logger) must act as a
+# terminal's. A runner started in the background by a shell without job control (`cmd &` in a
+# script) ignores SIGINT, and every child would inherit that and never see the Ctrl-C; a handler
+# here instead is reset to the default in each child at its exec.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER_YAML = REPO / "configs" / "paper.yaml"

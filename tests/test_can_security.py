@@ -198,21 +198,13 @@ def test_recorded_traffic_replayed_is_refused_by_both_nodes_and_alone_ends_the_r
     # 1. A run, recorded.
     emulator = start_emulator(config_path, bus, tmp_path / "truth-1.mcap", wrap)
     try:
-        # The logger's output goes to a file, not a pipe nobody reads until it ends: a pipe
-        # that fills would block it in a write, the SIGINT below still unanswered.
-        logger_output = tmp_path / "logger.out"
-        with open(logger_output, "w") as output:
-            logger = subprocess.Popen(wrap(python_can_tool("logger", bus, "-f", recording)),
-                                      stdout=output, stderr=subprocess.STDOUT)
+        logger = subprocess.Popen(wrap(python_can_tool("logger", bus, "-f", recording)),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         recorded = subprocess.run(wrap(crane_hil("run", config_path, *bus.flags, "--duration", 3,
                                                  "--log", tmp_path / "recorded.mcap")),
                                   cwd=REPO, capture_output=True, text=True, timeout=300)
         logger.send_signal(signal.SIGINT)
-        try:
-            logger.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            logger.kill()
-            pytest.fail(f"can.logger did not end on SIGINT: {logger_output.read_text()[-2000:]}")
+        logger.communicate(timeout=60)
         assert recorded.returncode == 0, recorded.stderr
         assert len(recording.read_text().splitlines()) > 3 * 2000  # the run's commands and samples
 

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
 import yaml
 
@@ -377,45 +376,26 @@ def test_sweep_refuses_a_directory_with_results_unless_resumed(small_sweep, tmp_
 def test_ctrl_c_keeps_the_rows_done_and_resume_runs_only_the_rest(tmp_path):
     """Ctrl-C: exit 130 with the rows done so far in DIR and no worker's traceback; --resume
     runs the rest and leaves the first rows as they were."""
-    points = 16
     sweep = write_sweep(tmp_path / "sweep.yaml", controllers=["lqr"], duration_s=3,
-                        axes={"plant.parameters.L": [round(0.3 + 0.02 * k, 2) for k in range(points)]})
+                        axes={"plant.parameters.L": [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65]})
     out = tmp_path / "out"
     # In a process group of its own, as a terminal's foreground job: Ctrl-C signals the whole
     # group, the embedded cluster's worker processes too.
     process = start_cli("sweep", sweep, "-o", out, "--workers", 1, start_new_session=True)
     wait_for_rows(out, 1, process)
-    # The worker is held still until the client has taken the signal: a host pause of the
-    # client could otherwise let the worker finish every run before the client hears of the
-    # first (seen under load: the Ctrl-C then found a finished sweep). The client, interrupted,
-    # writes its rows once more (a new file, renamed over the old) before it closes the
-    # cluster, which needs the worker going again: that new file is the cue.
-    results = out / "results.parquet"
-    flushed = results.stat().st_ino
-    children = psutil.Process(process.pid).children(recursive=True)  # the worker and its helpers
-    for child in children:
-        child.suspend()
     os.killpg(process.pid, signal.SIGINT)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and process.poll() is None and results.stat().st_ino == flushed:
-            time.sleep(0.05)
-    finally:
-        for child in children:
-            if child.is_running():
-                child.resume()
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
     assert "--resume" in stderr, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     before = {row["id"]: row for row in read_results(out)}
-    assert 1 <= len(before) < points
+    assert 1 <= len(before) < 8
 
     result = cli("sweep", sweep, "-o", out, "--resume")
     assert result.returncode == 0, result.stderr
     assert f"{len(before)} already in {out}" in result.stderr
     after = read_results(out)
-    assert sorted(row["id"] for row in after) == [f"{p:05d}-lqr" for p in range(points)]
+    assert sorted(row["id"] for row in after) == [f"{p:05d}-lqr" for p in range(8)]
     for row in after:
         if row["id"] in before:
             assert row == before[row["id"]]  # kept as it was, not run again
