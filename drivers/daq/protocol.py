@@ -271,8 +271,7 @@ _VOLTS = _ChannelValues(len(ANALOG_CHANNELS), "f")
 _COUNTS = _ChannelValues(len(ENCODER_CHANNELS), "i")
 
 # The payload layout of every code. Replies not listed carry no payload.
-_REPLIES_WITHOUT_PAYLOAD: dict[IntEnum, _Layout] = {reply: _EMPTY for reply in Response}
-_LAYOUTS = _REPLIES_WITHOUT_PAYLOAD | {
+_LAYOUTS: dict[IntEnum, _Layout] = {reply: _EMPTY for reply in Response} | {
     Command.READ_WRITE: _VOLTS,  # the outputs to apply; no channels = a pure read
     Command.READ_ENCODER: _ChannelSet(len(ENCODER_CHANNELS)),
     Command.WRITE_ANALOG: _VOLTS,
