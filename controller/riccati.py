@@ -33,13 +33,32 @@ def effective_input_weight(R: np.ndarray, rho: float) -> np.ndarray:
 
 
 def solve_p(K: np.ndarray, Q: np.ndarray, R: np.ndarray, rho: float, nu: float) -> np.ndarray:
-    """The P (8x8) that makes (47) an equality, from scipy's CARE solver."""
+    """The P (8x8) that makes (47) an equality: one CARE per subsystem q, from scipy's solver.
+
+    A and B are block diagonal, and so must Q (2x2 blocks) and R (diagonal) be; then P is block
+    diagonal too, and solving each block on its own makes its off-diagonal blocks exact zeros.
+    A solve of the whole 8x8 equation leaves them at rounding level (some 1e-16), with signs
+    that depend on the BLAS kernel the machine picks; through sgn(s) in (45), s = B^T P e of a
+    subsystem at rest (e_q = 0) is then +-1 instead of 0, and the closed loop differs from one
+    machine to the next (x5 settling in 7.3 s on one, 12.2 s on another, for configs/tuned.yaml).
+    """
     from scipy.linalg import solve_continuous_are  # scipy only where P is solved: a run with the
     # printed P, or the plot and summary commands, never import it (some 0.3 s)
 
     A, B = closed_loop_matrices(K)
-    P = solve_continuous_are(A, B, Q + nu * np.eye(8), effective_input_weight(R, rho))
-    return 0.5 * (P + P.T)
+    state_weight = Q + nu * np.eye(8)
+    input_weight = effective_input_weight(R, rho)
+    blocks = np.kron(np.eye(4), np.ones((2, 2))) == 1
+    if np.any(state_weight[~blocks]) or np.any(input_weight[~np.eye(4, dtype=bool)]):
+        raise ValueError("solve_p: Q must be block diagonal (2x2 blocks) and R diagonal, as (47) "
+                         "couples no subsystems")
+    P = np.zeros((8, 8))
+    for q in range(4):
+        rows = slice(2 * q, 2 * q + 2)
+        P_q = solve_continuous_are(A[rows, rows], B[rows, q:q + 1], state_weight[rows, rows],
+                                   input_weight[q:q + 1, q:q + 1])
+        P[rows, rows] = 0.5 * (P_q + P_q.T)
+    return P
 
 
 def riccati_lhs(P, K, Q, R, rho: float, nu: float) -> np.ndarray:

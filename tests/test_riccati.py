@@ -46,9 +46,19 @@ def test_solved_p_makes_47_an_equality():
 def test_solved_p_block_1_is_the_specs_value():
     P = solve_p(K, Q, R, RHO, NU)
     np.testing.assert_allclose(P[:2, :2], [[0.148, 0.003], [0.003, 0.001]], atol=6e-4)
-    # P is block diagonal, as A, B, Q and R are.
+    # P is block diagonal, as A, B, Q and R are: exactly, since a rounding-level entry off the
+    # blocks gives sgn(s) of (45) a sign for a subsystem at rest (solve_p's docstring).
     mask = np.kron(np.eye(4), np.ones((2, 2))) == 0
-    assert np.abs(P[mask]).max() < 1e-10
+    np.testing.assert_array_equal(P[mask], 0.0)
+
+
+def test_solve_p_refuses_weights_that_couple_subsystems():
+    coupled = Q.copy()
+    coupled[0, 7] = coupled[7, 0] = 0.001
+    with pytest.raises(ValueError, match="block diagonal"):
+        solve_p(K, coupled, R, RHO, NU)
+    with pytest.raises(ValueError, match="R diagonal"):
+        solve_p(K, Q, R + 0.001, RHO, NU)
 
 
 def test_riccati_lhs_by_hand_for_one_block():
