@@ -15,7 +15,7 @@ sensing:
   # 1.49 / 1.75 V/s (u1 / u2), with encoders 1000 times finer 0.05 / 0.05 V/s. At 3 Hz it is
   # 0.44 / 0.50 V/s, settling and sway as good (x1 18.6 s, x5 5.5 s, max |x7| over the last 2 s
   # 0.23 mrad against 18.7 s, 5.5 s, 0.44 mrad at 10 Hz). Most of the gain against tuned.yaml
-  # (1.68 / 2.43 V/s) is this filter: tuned.yaml at 3 Hz varies 0.53 / 0.72 V/s.
+  # (1.64 / 1.99 V/s) is this filter: tuned.yaml at 3 Hz varies 0.52 / 0.73 V/s.
   velocity_cutoff_hz: 3.0
 
 adaptive_fuzzy:

@@ -21,5 +21,10 @@ adaptive_fuzzy:
   P: solved
   # TUNED Q: printed 0.01 I_8. The solved P grows with Q; at 0.01 I_8 it is so small that
   # s = B^T P e, which drives the robust terms (44)-(46) and every adaptive law (48)-(50),
-  # barely acts, and the slew takes 13 s to settle. Q = 10 I_8 brings that to about 7 s.
-  Q: 10.0
+  # barely acts, and the slew takes 13.4 s to settle. Q = 20 I_8 brings that to 7.1 s (x1:
+  # 18.9 s). Settling moves with Q in steps, not smoothly (x5: 12.2 s at Q = 10, 7.2 s at 15,
+  # 6.9 s at 30; x1: 18.6 s at 30, 13.8 s at 35), and 20 sits inside a step. Until P was solved
+  # exactly block diagonal (controller/riccati.py, solve_p) this was Q = 10, whose 7.3 s came
+  # from rounding-level off-block entries of P, and was 12.2 s on a machine whose BLAS rounded
+  # them otherwise.
+  Q: 20.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 import ast
 import importlib.metadata
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -30,8 +31,8 @@ FIGURES = {"fig4_x1.png", "fig5_x5.png", "fig6_x3.png", "fig7_x7.png", "fig8_u1.
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def cli(*args, cwd=REPO) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hil.cli", *map(str, args)], cwd=cwd,
+def cli(*args, cwd=REPO, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hil.cli", *map(str, args)], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=300)
 
 
@@ -178,6 +179,27 @@ def test_fault_run_exits_1_says_fault_and_ends_at_zero_volts(write_config, tmp_p
     assert "FAULT" in result.stderr and "not finite" in result.stderr
     command = read_run(log).series("/crane/command")
     np.testing.assert_array_equal(command["u_applied"][-1], [0.0, 0.0])
+
+
+def test_a_run_is_the_same_whichever_blas_kernel_the_cpu_selects(tmp_path):
+    """OpenBLAS picks its kernels by CPU, and they round differently. Where the tuned preset's P
+    (solved, block diagonal) held rounding-level numbers instead of zeros, sgn(s) in (45) took
+    their signs for the swings at rest, and the preset settled x5 in 7.3 s on one machine and in
+    12.2 s on another (controller/riccati.py, solve_p). Prescott is OpenBLAS's baseline x86-64
+    kernel. At the preset's earlier Q = 10 the two kernels' signs differed from the first tick
+    on this test's machine (at the preset's Q = 20, from 7.4 s)."""
+    config = tmp_path / "tuned-q10.yaml"
+    config.write_text(f"extends: {TUNED_YAML}\nadaptive_fuzzy:\n  Q: 10.0\n")
+    commands = []
+    for coretype in ("", "Prescott"):
+        env = {key: value for key, value in os.environ.items() if key != "OPENBLAS_CORETYPE"}
+        if coretype:
+            env["OPENBLAS_CORETYPE"] = coretype
+        path = tmp_path / f"run{coretype}.mcap"
+        result = cli("run", config, "--log", path, "--duration", 1, env=env)
+        assert result.returncode == 0, result.stderr
+        commands.append(read_run(path).series("/crane/command")["u_requested"])
+    np.testing.assert_allclose(commands[0], commands[1], rtol=0.0, atol=1e-12)
 
 
 # --- the full 25 s scenario ---------------------------------------------------------------------
