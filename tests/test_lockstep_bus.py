@@ -185,28 +185,21 @@ def test_two_processes_on_vcan0_run_the_in_process_lockstep_run_count_for_count(
 def test_the_full_scenario_across_udp_multicast_summarises_as_the_simulation_with_millivolt_voltages(
         tmp_path, loopback_netns, one_blas_thread):
     """The whole 25 s scenario as two processes: its summary is the simulated driver's lockstep
-    summary with the voltages rounded to 1 mV, exactly; against the unrounded simulation the
-    differences are the rounding's effect on the closed loop (measured: settling of x1 9 ms
-    later, of x5 the same, peak swings and final positions the same, peak |u1| 2.3 mV and
-    min u2 1.2 mV apart; docs/can-protocol.md, Lockstep)."""
+    summary with the voltages rounded to 1 mV, exactly. Against the unrounded simulation the
+    rounding error (at most 0.5 mV) only moves the ticks at which encoder counts are reached:
+    every count stays within two of the unrounded run's (measured: the trolley two apart for
+    75 ms around 18.84 s, and one apart at most on the other axes). A metric that thresholds a
+    position can move by far more, as the position sits a count either side of the threshold
+    (measured: x1 settles 0.19 s apart, x5 1 ms; docs/can-protocol.md, Lockstep)."""
     bus = multicast_bus()
     config_path = lockstep_config(tmp_path, {"interface": bus.interface, "channel": bus.channel, **bus.options})
     duration = load_config(config_path).duration_s
     run = two_process_lockstep(config_path, bus.flags, tmp_path / "run.mcap", loopback_netns.command, duration)
-    summary = summarize(run, "measurement")
-    rounded = summarize(simulated_lockstep(tmp_path / "sim-mv.mcap", duration, MillivoltSimulatedDriver), "measurement")
-    exact = summarize(simulated_lockstep(tmp_path / "sim.mcap", duration), "measurement")
-    assert summary == rounded
-    config = load_config(config_path)
-    count = dict(zip(ENCODER_CHANNELS, (1.0 / k for k in build.counts_per_unit(config))))
-    for key in ("settle_x1_s", "settle_x5_s"):
-        assert abs(summary[key] - exact[key]) <= 0.01, key
-    assert abs(summary["max_abs_x3"] - exact["max_abs_x3"]) <= count["swing_in_plane"]
-    assert abs(summary["max_abs_x7"] - exact["max_abs_x7"]) <= count["swing_out_of_plane"]
-    for index, channel in ((0, "trolley"), (4, "slew")):
-        assert abs(summary["final_error"][index] - exact["final_error"][index]) <= count[channel]
-    for key in ("max_abs_u1", "min_u2", "max_u2"):
-        assert abs(summary[key] - exact[key]) <= 0.005, key
+    rounded = simulated_lockstep(tmp_path / "sim-mv.mcap", duration, MillivoltSimulatedDriver)
+    exact = simulated_lockstep(tmp_path / "sim.mcap", duration)
+    assert summarize(run, "measurement") == summarize(rounded, "measurement")
+    counts = slice(1, 1 + len(ENCODER_CHANNELS))
+    assert np.abs(measurements(run)[:, counts] - measurements(exact)[:, counts]).max() <= 2
 
 
 # --- the serial board, bus-clocked, on a pseudo-terminal ----------------------------------------
