@@ -44,11 +44,16 @@ def recorded_states(config, steps: int) -> np.ndarray:
             states.append(x.copy())
             return self.inner.step(x, x_d, xdd_d, dt)
 
+        def adaptation(self):
+            return self.inner.adaptation()
+
     period = config.control_period_s
     loop = ControlLoop(build.driver(config, realtime=False), build.sensing(config),
                        build.reference(config), Recording(build.controller(config)),
                        build.safety(config), LockstepPacer(period))
-    asyncio.run(loop.run(steps * period))
+    result = asyncio.run(loop.run(steps * period))
+    if result.fault is not None:  # the states would stop at the fault: time nothing rather
+        raise SystemExit(f"the closed loop that records the states faulted: {result.fault}")
     return np.array(states)
 
 
