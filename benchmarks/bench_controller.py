@@ -1,5 +1,8 @@
 """One controller step at N = 1250 rules: median and p99 over 10,000 steps, and the oracle.
 
+The step is timed in its two halves too: the command (41), which lies between a sample and its
+command, and the adaptation (48)-(50), which the loop runs after the write.
+
     python benchmarks/bench_controller.py [CONFIG] [STEPS]   (STEPS: default 10000)
 
 The states replayed are the paper scenario's own (from a lockstep run), so the rules that fire
@@ -40,9 +43,12 @@ def recorded_states(config, steps: int) -> np.ndarray:
         def reset(self):
             self.inner.reset()
 
-        def step(self, x, x_d, xdd_d, dt):
+        def command(self, x, x_d, xdd_d):
             states.append(x.copy())
-            return self.inner.step(x, x_d, xdd_d, dt)
+            return self.inner.command(x, x_d, xdd_d)
+
+        def adapt(self, dt):
+            self.inner.adapt(dt)
 
         def adaptation(self):
             return self.inner.adaptation()
@@ -57,13 +63,31 @@ def recorded_states(config, steps: int) -> np.ndarray:
     return np.array(states)
 
 
-def time_steps(controller, states, x_d, xdd_d, dt) -> tuple[np.ndarray, list[np.ndarray]]:
+def time_ticks(controller, states, x_d, xdd_d, dt) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The fast law's command and adaptation per state, timed apart (us; the loop sends the
+    command between the two), and its u."""
+    clock = time.perf_counter_ns
+    command_ns = np.empty(len(states))
+    adapt_ns = np.empty(len(states))
+    outputs = []
+    for k, x in enumerate(states):
+        start = clock()
+        u = controller.command(x, x_d, xdd_d)
+        commanded = clock()
+        controller.adapt(dt)
+        adapt_ns[k] = clock() - commanded
+        command_ns[k] = commanded - start
+        outputs.append(np.array(u))
+    return command_ns / 1e3, adapt_ns / 1e3, outputs
+
+
+def time_oracle(oracle, states, x_d, xdd_d, dt) -> tuple[np.ndarray, list[np.ndarray]]:
     clock = time.perf_counter_ns
     elapsed = np.empty(len(states))
     outputs = []
     for k, x in enumerate(states):
         start = clock()
-        u = controller.step(x, x_d, xdd_d, dt)
+        u = oracle.step(x, x_d, xdd_d, dt)
         elapsed[k] = clock() - start
         outputs.append(np.array(u))
     return elapsed / 1e3, outputs
@@ -78,18 +102,20 @@ def main() -> None:
         states = recorded_states(config, steps)
         x_d, xdd_d = build.reference(config)(0.0)
         fast = build.adaptive_fuzzy_controller(config)
-        fast_us, fast_u = time_steps(fast, states, x_d, xdd_d, dt)
+        command_us, adapt_us, fast_u = time_ticks(fast, states, x_d, xdd_d, dt)
+        fast_us = command_us + adapt_us
 
         fresh = build.adaptive_fuzzy_controller(config)
         sets = [(s.input_index, s.centres, s.widths) for s in fresh.basis.sets]
         oracle = OracleController(sets, fresh.design, fresh.initial)
-        oracle_us, oracle_u = time_steps(oracle, states[:oracle_steps], x_d, xdd_d, dt)
+        oracle_us, oracle_u = time_oracle(oracle, states[:oracle_steps], x_d, xdd_d, dt)
     difference = max(float(np.abs(a - b).max()) for a, b in zip(fast_u, oracle_u))
 
     print(f"config {config.name}: N = {fast.basis.n_rules} rules, {steps} steps, 1 BLAS thread")
-    print(f"fast step:   median {np.median(fast_us):7.1f} us   p99 {np.percentile(fast_us, 99):7.1f} us"
-          f"   max {fast_us.max():8.1f} us")
-    print(f"oracle step: median {np.median(oracle_us):7.1f} us   ({oracle_steps} steps)")
+    for name, times in (("fast command", command_us), ("fast adapt", adapt_us), ("fast step", fast_us)):
+        print(f"{name + ':':14s} median {np.median(times):7.1f} us   p99 {np.percentile(times, 99):7.1f} us"
+              f"   max {times.max():8.1f} us")
+    print(f"{'oracle step:':14s} median {np.median(oracle_us):7.1f} us   ({oracle_steps} steps)")
     print(f"oracle / fast median: {np.median(oracle_us) / np.median(fast_us):.0f}x;"
           f" largest |u_fast - u_oracle| over {oracle_steps} steps: {difference:.2e} V")
 

@@ -99,6 +99,7 @@ def _median_us(call, calls: int = 5000) -> float:
 def breakdown(repeats: int) -> None:
     """Where the time of `crane-hil run configs/paper.yaml` (without --log) goes."""
     sys.path.insert(0, str(REPO))
+    from controller.base import step
     from hil import build, runtime
     from hil.config import load_config
 
@@ -116,7 +117,7 @@ def breakdown(repeats: int) -> None:
     x_d, xdd_d = build.reference(config)(0.0)
     x = np.asarray(config.plant.initial_state, dtype=float)
     period = config.control_period_s
-    controller_us = _median_us(lambda: controller.step(x, x_d, xdd_d, period))
+    controller_us = _median_us(lambda: step(controller, x, x_d, xdd_d, period))
     crane.apply((0.1, 0.1))
     plant_us = _median_us(lambda: crane.advance_to(crane.t + period))
     compiled_s = timing.ticks * (controller_us + plant_us) * 1e-6

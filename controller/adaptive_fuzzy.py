@@ -19,14 +19,16 @@ Interpretations (the paper leaves these open; see docs/controller.md):
   from acts for ||Theta_f||^2 >= alpha_f, which is what is implemented.
 - (63) tests the sign of xi^T B^T P e; the sign of the update xi_j s_q u_r also depends on u_r,
   and only testing the whole update keeps Theta_g in its box, so that is what is tested.
-- The adaptive laws are integrated by explicit Euler with the loop's measured dt.
+- The adaptive laws are integrated by explicit Euler with the loop's measured dt, after the
+  command of (41) is computed (and sent: the loop writes it between `command` and `adapt`);
+  the Euler step uses that tick's s and u, so the split changes no number.
 - gamma_f and gamma_g may be one rate per subsystem q (a diagonal gain: row q of Theta_f, rows
   q1, q2 of Theta_g), 0 freezing that estimate; (62)'s radial pull is scaled by the same rate.
 
 The estimates live in one (12, N) array, rows 0-3 Theta_f (theta_f1..4) and rows 4-11 Theta_g
 (theta_g11, g12, g21, ..., g42), so F_hat and G_hat come from one matrix-vector product, and
-(49)-(50) with their projections are one pass over it, in a kernel compiled by numba. The
-kernel reads its constants and small state from two structured records (GAINS, STATE).
+(49)-(50) with their projections are one pass over it, in kernels compiled by numba. The
+kernels read their constants and small state from two structured records (GAINS, STATE).
 tests/oracle.py holds a per-equation version of the same law.
 """
 from __future__ import annotations
@@ -94,12 +96,15 @@ STATE = np.dtype([  # the adaptive state besides Theta, updated in place by the 
     ("vartheta", float, (4, 4)),  # (48)
     ("robust_matrix", float, (4, 4)),  # R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))
     ("at_x", float, (12,)),  # [F_hat, G_hat row by row] at the last tick's state, (35)-(36)
-    ("norms", float, (2,)),  # ||Theta_f||, ||Theta_g|| after the last step (the loop logs them)
+    ("norms", float, (2,)),  # ||Theta_f||, ||Theta_g|| after the last adapt (the loop logs them)
+    ("s", float, (4,)),  # s = B^T P e of the last command, which adapt integrates
+    ("u", float, (2,)),  # u of the last command, (50)
 ], align=True)
 
 
 class AdaptiveFuzzyController:
-    """u = controller.step(x_hat, x_d, xdd_d, dt): eq (41) and one Euler step of (48)-(50)."""
+    """u = controller.command(x_hat, x_d, xdd_d): eq (41); then controller.adapt(dt): one Euler
+    step of (48)-(50) from that command's s and u."""
 
     def __init__(self, basis: FuzzyBasis, design: AdaptiveFuzzyDesign, initial: InitialEstimates):
         self.basis = basis
@@ -135,10 +140,12 @@ class AdaptiveFuzzyController:
         self.F_hat = self._state["at_x"][0, :4]
         self.G_hat = self._state["at_x"][0, 4:].reshape(4, 2)
         self._norms = self._state["norms"][0]
-        # One throwaway step compiles the kernels (or loads them from numba's cache, some
+        self._xi = basis(np.zeros(8))  # the basis's buffer: the last command's xi (34)
+        # One throwaway tick compiles the kernels (or loads them from numba's cache, some
         # 0.2 s) here rather than in a real-time loop's first tick.
         self.reset()
-        self.step(np.zeros(8), np.zeros(8), np.zeros(4), 0.0)
+        self.command(np.zeros(8), np.zeros(8), np.zeros(4))
+        self.adapt(0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -147,6 +154,7 @@ class AdaptiveFuzzyController:
         self._W[:4] = np.broadcast_to(self.initial.theta_f.reshape(4, -1), (4, n))
         self._W[4:] = np.broadcast_to(self.initial.G_hat.reshape(8, -1), (8, n))
         self.vartheta[:] = self.initial.vartheta
+        self._state["s"], self._state["u"] = 0.0, 0.0  # an adapt before any command moves nothing
         self._norms[:] = np.linalg.norm(self._W[:4]), np.linalg.norm(self._W[4:])
         # u_h + u_d = -(R^-1 / (2(1 - kappa_g)) + vartheta / (2 nu (1 - kappa_g))) s: one matrix,
         # kept in step with vartheta, so (44) and (46) cost one product per tick.
@@ -167,35 +175,39 @@ class AdaptiveFuzzyController:
         return self._W[4:].reshape(4, 2, -1)
 
     def adaptation(self) -> Adaptation:
-        """The estimates' norms, vartheta and G_hat after the last step (arrays the next step
+        """The estimates' norms, vartheta and G_hat after the last adapt (arrays the next tick
         overwrites: copy them to keep them). The kernel sums the norms' squares as it writes
         Theta, which a pass over its 12 N entries here would cost again every tick."""
         norm_theta_f, norm_theta_g = self._norms.tolist()
         return Adaptation(norm_theta_f, norm_theta_g, self.vartheta, self.G_hat)
 
-    def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
-        """The control u (2,) for the estimated state x (8,), then adapt over dt seconds."""
-        return _step(self._W, self._state, self._gains, self.basis(x), x - x_d, xdd_d, dt)
+    def command(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray) -> np.ndarray:
+        """The control u (2,) of (41) for the estimated state x (8,); nothing adapts yet."""
+        self._xi = self.basis(x)
+        return _command(self._W, self._state, self._gains, self._xi, x - x_d, xdd_d)
+
+    def adapt(self, dt: float) -> None:
+        """One Euler step of (48)-(50) over dt seconds, from the last command's xi, s and u."""
+        _adapt(self._W, self._state, self._gains, self._xi, dt)
 
 
 @numba.njit(cache=True)
-def _step(W, state, gains, xi, e, xdd_d, dt):
-    """One tick of the law, compiled: (35)-(36), (41), (44)-(46) into the returned u (2,), then
-    one Euler step of (48)-(50) with (62)-(63), updating W (Theta, (12, N)) and the STATE
-    record in place (its norms: of Theta_f and Theta_g after the step). gains is a GAINS
+def _command(W, state, gains, xi, e, xdd_d):
+    """The command of a tick, compiled: (35)-(36), (41), (44)-(46) into the returned u (2,);
+    F_hat and G_hat (at_x), s and u are kept in the STATE record for `_adapt`. gains is a GAINS
     record, xi the basis (34) at the estimated state (N,), e = x - x_d (8,), xdd_d the
-    references' second derivatives (4,), dt the step (s).
+    references' second derivatives (4,).
 
     The 4-vector arithmetic is written out in loops, which compiled code runs faster than any
     array expression.
     """
     if W.shape != (12, xi.size) or e.size != 8 or xdd_d.size != 4:
-        raise ValueError("_step: W (12, N), xi (N,), e (8,), xdd_d (4,) expected")
+        raise ValueError("_command: W (12, N), xi (N,), e (8,), xdd_d (4,) expected")
     state, gains = state[0], gains[0]
-    vartheta, robust_matrix, at_x = state.vartheta, state.robust_matrix, state.at_x
+    robust_matrix, at_x, s = state.robust_matrix, state.at_x, state.s
     np.dot(W, xi, at_x)  # F_hat, G_hat: (35)-(36)
     s_and_Ke_e = gains.s_and_Ke @ e
-    s = s_and_Ke_e[:4]
+    s[:] = s_and_Ke_e[:4]
     v = np.empty(4)  # the bracket of (41)
     for q in range(4):
         v0 = xdd_d[q] - at_x[q] - s_and_Ke_e[4 + q]
@@ -208,9 +220,19 @@ def _step(W, state, gains, xi, e, xdd_d, dt):
         for k in range(4):
             u_h_plus_u_d -= robust_matrix[q, k] * s[k]
         v[q] = v0 + u_h_plus_u_d + u_s
-    u = np.empty(2)
-    _left_pseudo_inverse_apply(at_x[4:].reshape(4, 2), v, u)  # (41)
+    _left_pseudo_inverse_apply(at_x[4:].reshape(4, 2), v, state.u)  # (41)
+    return state.u.copy()
 
+
+@numba.njit(cache=True)
+def _adapt(W, state, gains, xi, dt):
+    """One Euler step of (48)-(50) with (62)-(63) over dt (s), from the last `_command`'s xi,
+    F_hat, s and u: updates W (Theta, (12, N)) and the STATE record in place (its norms: of
+    Theta_f and Theta_g after the step)."""
+    if W.shape != (12, xi.size):
+        raise ValueError("_adapt: W (12, N) and xi (N,) expected")
+    state, gains = state[0], gains[0]
+    vartheta, robust_matrix, at_x, s, u = state.vartheta, state.robust_matrix, state.at_x, state.s, state.u
     for q in range(4):  # (48), and the robust matrix kept in step with vartheta
         growth = 0.0
         for k in range(4):
@@ -258,7 +280,6 @@ def _step(W, state, gains, xi, e, xdd_d, dt):
             theta[j] = value
             stepped_g += value * value
     state.norms[0], state.norms[1] = np.sqrt(stepped_f), np.sqrt(stepped_g)
-    return u
 
 
 @numba.njit(cache=True)

@@ -16,15 +16,29 @@ class Adaptation(NamedTuple):
 
 
 class Controller(Protocol):
-    """u = step(x_hat, x_d, xdd_d, dt): the state estimate (8,), the reference x_d (8,) and its
-    second derivatives at x1, x3, x5, x7 (4,), the elapsed time dt (s) to integrate over;
-    u (2,) is [trolley, slew] voltages before the safety layer."""
+    """A law in two halves, so that the loop can send a command before it integrates anything:
+    `command(x_hat, x_d, xdd_d)` from the state estimate (8,), the reference x_d (8,) and its
+    second derivatives at x1, x3, x5, x7 (4,) gives u (2,), [trolley, slew] voltages before the
+    safety layer; `adapt(dt)` then integrates whatever adapts over the elapsed time dt (s),
+    from what that command saw. `step` (below) is the two back to back."""
 
     def reset(self) -> None:
         """Back to the initial state (a new run, or an explicit restart after a fault)."""
 
-    def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
-        """The control for this tick, then whatever adapts is integrated over dt."""
+    def command(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray) -> np.ndarray:
+        """The control for this tick, from the estimates as they are; nothing is integrated."""
+
+    def adapt(self, dt: float) -> None:
+        """Integrate the adaptive state over dt from the last command's tick, once per command
+        (a law that does not adapt does nothing)."""
 
     def adaptation(self) -> Adaptation | None:
-        """The adaptive state after the last step, or None for a law that does not adapt."""
+        """The adaptive state after the last adapt, or None for a law that does not adapt."""
+
+
+def step(law: Controller, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
+    """One tick of `law` with nothing in between: the command, then the adaptation over dt (the
+    loop sends the command between the two)."""
+    u = law.command(x, x_d, xdd_d)
+    law.adapt(dt)
+    return u

@@ -12,7 +12,7 @@ from controller.base import Adaptation
 
 
 class LQRController:
-    """u = controller.step(x_hat, x_d, xdd_d, dt), the same call as the adaptive law."""
+    """u = controller.command(x_hat, x_d, xdd_d), the same call as the adaptive law."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
                  u_equilibrium: np.ndarray | None = None):
@@ -25,8 +25,11 @@ class LQRController:
     def reset(self) -> None:
         """Nothing adapts; present so the runtime restarts every controller the same way."""
 
-    def step(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray, dt: float) -> np.ndarray:
+    def command(self, x: np.ndarray, x_d: np.ndarray, xdd_d: np.ndarray) -> np.ndarray:
         return self.u_equilibrium - self.gain @ (x - x_d)
+
+    def adapt(self, dt: float) -> None:
+        """A fixed-gain law: nothing to integrate."""
 
     def adaptation(self) -> Adaptation | None:
         """A fixed-gain law: nothing to log."""

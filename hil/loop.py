@@ -1,4 +1,4 @@
-"""The control loop: read -> sense -> reference -> control -> safety -> write -> log, per tick.
+"""The control loop: read -> sense -> reference -> command -> safety -> write -> adapt -> log, per tick.
 
 The loop owns time. A pacer says when a tick is due and how many deadlines passed since the
 last one; overruns are counted and skipped, never run back to back. dt handed to whatever
@@ -10,6 +10,11 @@ gaps between them, so a host pause costs samples, never a wrong dt.
 
 Every failure takes one path: the cause is recorded (a /crane/safety event), 0 V is written,
 the controller stops. A stopped loop does not resume; a new run starts from reset state.
+
+The command goes out before anything is integrated: between a sample and its command lie only
+sensing, the law's command (41) and the safety layer; the adaptive law's Euler step (48)-(50),
+which the command does not depend on, follows the write. A state that step leaves non-finite
+is a fault before any command is computed from it.
 
 The log records what was delivered, never what was only meant: a tick's command is logged
 after its write returned, and the stop's 0 V only once that write succeeded; when it failed,
@@ -191,8 +196,8 @@ class ControlLoop:
         return measurement
 
     async def _tick(self, t: float, dt: float, measurement: Measurement, clock) -> tuple[float, float]:
-        """The update -> write half of a cycle on a measurement read; returns the two phases'
-        durations."""
+        """The update -> write -> adapt half of a cycle on a measurement read; returns the
+        update's and the write's durations."""
         start = clock()
         # The truth of the same instant as the measurement (a lockstep write advances the plant).
         truth = (self.driver.ground_truth()
@@ -200,14 +205,11 @@ class ControlLoop:
         x_hat = self.sensing.update(measurement.counts, dt)
         x_d, xdd_d = self.reference(t)
         try:
-            u_requested = self.controller.step(x_hat, x_d, xdd_d, dt)
+            u_requested = self.controller.command(x_hat, x_d, xdd_d)
         except Exception as error:
             raise ControllerFault(f"controller raised {error!r}") from error
         u_applied = self.safety.apply(t, u_requested, x_hat, measurement.limit_switches,
                                       measurement.t, dt)
-        adaptation = self.controller.adaptation()
-        if adaptation is not None:  # a command from a state gone infinite is not sent either
-            _check_finite_adaptation(adaptation)
         update_done = clock()
         try:
             await self.driver.write(u_applied)
@@ -217,12 +219,24 @@ class ControlLoop:
             raise DriverError(f"write failed: {error!r}") from error
         self._delivered[:] = u_applied
         write_done = clock()
+        try:
+            self.controller.adapt(dt)
+        except Exception as error:
+            raise ControllerFault(f"controller raised {error!r}") from error
+        adaptation = self.controller.adaptation()
+        # A state gone non-finite is a fault, never a log entry (JSON would hold null where its
+        # schema says number); the command just delivered came from the state before it.
+        problem = None if adaptation is None else _non_finite_adaptation(adaptation)
+        if problem is not None:
+            adaptation = None
         events = self.safety.pop_events()
         if self.log is not None:
             self._record(self.log, t, truth, measurement, x_hat, x_d, xdd_d, u_requested, u_applied, adaptation)
             self._log_safety(events)
-        if self.metrics is not None:
+        if self.metrics is not None and problem is None:
             self.metrics.tick(t, truth, x_hat, x_d, u_applied, adaptation)
+        if problem is not None:
+            raise ControllerFault(problem)
         return update_done - start, write_done - update_done
 
     def _fault(self, error: Exception) -> str:
@@ -318,19 +332,18 @@ def _fault_event(error: Exception) -> str:
     return "runtime_fault"
 
 
-def _check_finite_adaptation(adaptation: Adaptation) -> None:
-    """A controller state that is not finite is a fault (ControllerFault naming the values),
-    never a command nor a log entry (JSON would hold null where its schema says number)."""
+def _non_finite_adaptation(adaptation: Adaptation) -> str | None:
+    """What in a controller state is not finite (the values named), or None if all of it is."""
     if (math.isfinite(adaptation.norm_theta_f) and math.isfinite(adaptation.norm_theta_g)
             and np.isfinite(adaptation.vartheta).all() and np.isfinite(adaptation.G_hat).all()):
-        return
+        return None
     values = {"norm_theta_f": adaptation.norm_theta_f, "norm_theta_g": adaptation.norm_theta_g}
     for name in ("vartheta", "G_hat"):
         matrix = getattr(adaptation, name)
         for row, column in np.argwhere(~np.isfinite(matrix))[:1]:  # the first is enough to say
             values[f"{name}[{row}, {column}]"] = matrix[row, column]
-    raise ControllerFault("controller state is not finite: " + ", ".join(
-        f"{name} = {value}" for name, value in values.items() if not math.isfinite(value)))
+    return "controller state is not finite: " + ", ".join(
+        f"{name} = {value}" for name, value in values.items() if not math.isfinite(value))
 
 
 def _volts(u: np.ndarray) -> str:

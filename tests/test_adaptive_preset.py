@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from conftest import DELETE, REPO
+from controller.base import step
 from drivers.sim.crane_model import CraneParameters, F, G
 from hil import build, runtime
 from hil.config import ConfigError, load_config
@@ -93,7 +94,7 @@ def test_g_hat_at_the_target_has_the_cranes_sign_of_g42(adaptive_config, paper_c
     crane_g = G(model, TARGET)
     assert crane_g[3, 1] == pytest.approx(-0.44, abs=0.01)
     controller = build.controller(adaptive_config, "adaptive_fuzzy")
-    controller.step(TARGET, TARGET, ZERO_XDD, DT)  # e = 0: nothing adapts, G_hat is G_hat(0) at x
+    step(controller, TARGET, TARGET, ZERO_XDD, DT)  # e = 0: nothing adapts, G_hat is G_hat(0) at x
     assert controller.G_hat[3, 1] < 0.0
     np.testing.assert_allclose(controller.G_hat, crane_g, rtol=0.05, atol=1e-9)
     assert paper_config.adaptive_fuzzy.initial.G_hat[3][1] > 0.0  # what the preset corrects
@@ -105,7 +106,7 @@ def test_a_rate_of_zero_freezes_that_subsystems_estimates(adaptive_config):
     theta_f0, theta_g0 = controller.theta_f.copy(), controller.theta_g.copy()
     x = np.array([0.03, 0.1, -0.02, 0.3, 0.25, -0.1, 0.05, 0.2])
     for _ in range(100):
-        controller.step(x, TARGET, ZERO_XDD, DT)
+        step(controller, x, TARGET, ZERO_XDD, DT)
     moved_f = np.abs(controller.theta_f - theta_f0).max(axis=1)
     moved_g = np.abs(controller.theta_g - theta_g0).max(axis=(1, 2))
     assert moved_f[1] == moved_f[3] == 0.0 and moved_g[1] == moved_g[3] == 0.0
@@ -123,7 +124,7 @@ def test_the_boundary_layer_makes_the_control_continuous_across_s_0(adaptive_con
         controller.reset()
         x = TARGET.copy()
         x[4] += x5_error
-        return controller.step(x, TARGET, ZERO_XDD, DT).copy()
+        return step(controller, x, TARGET, ZERO_XDD, DT).copy()
 
     jump_sat = np.abs(u_of(sat, 1e-7) - u_of(sat, -1e-7)).max()
     jump_sgn = np.abs(u_of(sgn, 1e-7) - u_of(sgn, -1e-7)).max()

@@ -50,7 +50,7 @@ def test_kernels_with_nothing_cached_are_named_and_a_warm_cache_names_none(tmp_p
     cold = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
                           timeout=120, env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
     assert cold.returncode == 0, cold.stderr
-    assert "controller.adaptive_fuzzy._step" in cold.stdout
+    assert "controller.adaptive_fuzzy._command" in cold.stdout
     assert "drivers.sim.plant.plant_step" in cold.stdout
     warm_up = subprocess.run([sys.executable, "-m", "hil.cli", "run", PAPER_YAML, "--duration", "0.01"],
                              cwd=REPO, capture_output=True, text=True, timeout=600)

@@ -6,6 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
+from controller.base import step
 from controller.fuzzy import FuzzyBasis, GaussianSets
 from hil.build import adaptive_fuzzy_controller, fuzzy_basis
 
@@ -134,7 +135,7 @@ def s_of(controller, x, x_d):
 
 
 def test_shapes(controller):
-    u = controller.step(np.zeros(8), TARGET, ZERO_XDD, DT)
+    u = step(controller, np.zeros(8), TARGET, ZERO_XDD, DT)
     assert u.shape == (2,)
     assert controller.theta_f.shape == (4, 1250)
     assert controller.theta_g.shape == (4, 2, 1250)
@@ -155,7 +156,7 @@ def test_initial_estimates_are_section_IVs(controller):
 def test_at_the_reference_nothing_adapts(controller, k):
     """e = 0 gives s = 0: F_hat = Theta_f^T xi = 0.05 (xi sums to 1), G_hat = G_hat(0), no change."""
     x = SAMPLE_STATES[k]
-    controller.step(x, x.copy(), ZERO_XDD, DT)
+    step(controller, x, x.copy(), ZERO_XDD, DT)
     np.testing.assert_allclose(controller.F_hat, 0.05, rtol=1e-12)
     np.testing.assert_allclose(controller.G_hat, controller.initial.G_hat, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(controller.theta_f, 0.05)
@@ -167,14 +168,14 @@ def test_at_the_reference_nothing_adapts(controller, k):
 def test_trolley_below_target_pushes_it_forward(controller):
     x_d = np.zeros(8)
     x_d[0] = 0.06
-    u = controller.step(np.zeros(8), x_d, ZERO_XDD, DT)
+    u = step(controller, np.zeros(8), x_d, ZERO_XDD, DT)
     assert u[0] > 0.0
 
 
 def test_slew_below_target_turns_it_forward(controller):
     x_d = np.zeros(8)
     x_d[4] = 0.593
-    u = controller.step(np.zeros(8), x_d, ZERO_XDD, DT)
+    u = step(controller, np.zeros(8), x_d, ZERO_XDD, DT)
     assert u[1] > 0.0
 
 
@@ -183,7 +184,7 @@ def test_trolley_past_target_pulls_it_back(controller):
     x[0] = 0.12
     x_d = np.zeros(8)
     x_d[0] = 0.06
-    assert controller.step(x, x_d, ZERO_XDD, DT)[0] < 0.0
+    assert step(controller, x, x_d, ZERO_XDD, DT)[0] < 0.0
 
 
 def test_one_step_of_the_adaptive_laws_has_the_printed_signs(controller):
@@ -197,7 +198,7 @@ def test_one_step_of_the_adaptive_laws_has_the_printed_signs(controller):
     theta_f0, theta_g0, vartheta0 = controller.theta_f.copy(), controller.theta_g.copy(), controller.vartheta.copy()
     F_before = theta_f0 @ xi
 
-    u = controller.step(x, x_d, ZERO_XDD, DT)
+    u = step(controller, x, x_d, ZERO_XDD, DT)
 
     np.testing.assert_allclose(controller.theta_f - theta_f0, d.gamma_f * DT * np.outer(s, xi), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(controller.theta_g - theta_g0,
@@ -227,26 +228,26 @@ def test_control_law_41_by_hand(controller):
     u_s = -(d.kappa_f + kg * np.abs(v0)) / (1 - kg) * np.sign(s)
     u_d = -1 / (2 * d.nu * (1 - kg)) * controller.vartheta @ s
     expected = np.linalg.pinv(G_hat) @ (v0 + u_h + u_s + u_d)
-    np.testing.assert_allclose(controller.step(x, x_d, xdd, DT), expected, rtol=1e-10)
+    np.testing.assert_allclose(step(controller, x, x_d, xdd, DT), expected, rtol=1e-10)
 
 
 def test_reset_restores_the_initial_estimates(controller):
     x = SAMPLE_STATES[1]
-    first = controller.step(x, TARGET, ZERO_XDD, DT).copy()
+    first = step(controller, x, TARGET, ZERO_XDD, DT).copy()
     for _ in range(50):
-        controller.step(x, TARGET, ZERO_XDD, DT)
+        step(controller, x, TARGET, ZERO_XDD, DT)
     assert np.abs(controller.theta_f - 0.05).max() > 0
     assert np.abs(controller.vartheta - 0.05 * np.eye(4)).max() > 0
     controller.reset()
     np.testing.assert_array_equal(controller.theta_f, 0.05)
     np.testing.assert_array_equal(controller.theta_g[:, :, 3], controller.initial.G_hat)
     np.testing.assert_array_equal(controller.vartheta, 0.05 * np.eye(4))
-    np.testing.assert_array_equal(controller.step(x, TARGET, ZERO_XDD, DT), first)
+    np.testing.assert_array_equal(step(controller, x, TARGET, ZERO_XDD, DT), first)
 
 
 def test_rank_deficient_G_hat_gives_a_non_finite_u(config_with):
     controller = adaptive_fuzzy_controller(config_with({"adaptive_fuzzy.initial.G_hat": [[0.0, 0.0]] * 4}))
-    u = controller.step(np.zeros(8), TARGET, ZERO_XDD, DT)
+    u = step(controller, np.zeros(8), TARGET, ZERO_XDD, DT)
     assert u.shape == (2,)
     assert not np.all(np.isfinite(u))
 
@@ -257,9 +258,9 @@ def test_boundary_layer_saturates_the_switching_term(config_with):
     sat = adaptive_fuzzy_controller(config_with({"adaptive_fuzzy.boundary_layer": 1e3}, "b.yaml"))
     x = TARGET.copy()
     x[0] -= 1e-6  # tiny error
-    u_sgn = sgn.step(x, TARGET, ZERO_XDD, DT)
-    u_sat = sat.step(x, TARGET, ZERO_XDD, DT)
-    u_ref = adaptive_fuzzy_controller(config_with({}, "c.yaml")).step(TARGET, TARGET, ZERO_XDD, DT)
+    u_sgn = step(sgn, x, TARGET, ZERO_XDD, DT)
+    u_sat = step(sat, x, TARGET, ZERO_XDD, DT)
+    u_ref = step(adaptive_fuzzy_controller(config_with({}, "c.yaml")), TARGET, TARGET, ZERO_XDD, DT)
     # sgn(s) adds a full kappa-sized kick; the wide boundary layer all but removes it.
     assert abs(u_sgn[0] - u_ref[0]) > 100 * abs(u_sat[0] - u_ref[0])
 
@@ -280,7 +281,7 @@ def drive(controller, steps=20000):
         x[2] = 0.05 * np.sin(1.3 * t)
         x[4] = 0.3 + 0.3 * np.sin(0.7 * t)
         x[6] = 0.1 * np.cos(t)
-        u = controller.step(x, x_d, ZERO_XDD, DT)
+        u = step(controller, x, x_d, ZERO_XDD, DT)
         assert np.all(np.isfinite(u)), k
     return controller
 
@@ -323,20 +324,25 @@ def test_without_projection_the_same_drive_leaves_those_bounds(config_with, pape
 # --- The compiled kernel's inputs ----------------------------------------------------------------
 
 
-def test_the_kernel_refuses_swapped_inputs(controller):
-    """Its records and arrays differ in kind or size, so a swap fails loudly instead of running."""
+def test_the_kernels_refuse_swapped_inputs(controller):
+    """Their records and arrays differ in kind or size, so a swap fails loudly instead of running."""
     from numba.core.errors import TypingError
 
-    from controller.adaptive_fuzzy import _step
+    from controller.adaptive_fuzzy import _adapt, _command
 
     c = controller
     xi, e = c.basis(np.zeros(8)).copy(), np.zeros(8) - TARGET
-    u = _step(c._W, c._state, c._gains, xi, e, ZERO_XDD, DT)
+    u = _command(c._W, c._state, c._gains, xi, e, ZERO_XDD)
     assert np.all(np.isfinite(u))
+    _adapt(c._W, c._state, c._gains, xi, DT)
     # The STATE and GAINS records the wrong way round: numba finds no such field while typing.
+    with pytest.raises((TypingError, KeyError), match="robust_matrix|vartheta"):
+        _command(c._W, c._gains, c._state, xi, e, ZERO_XDD)
     with pytest.raises((TypingError, KeyError), match="vartheta"):
-        _step(c._W, c._gains, c._state, xi, e, ZERO_XDD, DT)
+        _adapt(c._W, c._gains, c._state, xi, DT)
     with pytest.raises(ValueError, match="expected"):  # e and xdd_d the wrong way round
-        _step(c._W, c._state, c._gains, xi, ZERO_XDD, e, DT)
+        _command(c._W, c._state, c._gains, xi, ZERO_XDD, e)
     with pytest.raises(ValueError, match="expected"):  # xi and e the wrong way round
-        _step(c._W, c._state, c._gains, e, xi, ZERO_XDD, DT)
+        _command(c._W, c._state, c._gains, e, xi, ZERO_XDD)
+    with pytest.raises(ValueError, match="expected"):  # xi the wrong size
+        _adapt(c._W, c._state, c._gains, e, DT)

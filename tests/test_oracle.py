@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controller.base import step
 from hil import build
 from hil.config import load_config
 from tests.oracle import OracleController
@@ -28,7 +29,7 @@ def _compare(fast, oracle, steps=STEPS):
     x_d = np.array([0.06, 0, 0, 0, 0.593, 0, 0, 0])
     xdd_d = np.zeros(4)
     for x in _states(steps):
-        u_fast = fast.step(x, x_d, xdd_d, 1e-3).copy()
+        u_fast = step(fast, x, x_d, xdd_d, 1e-3).copy()
         u_oracle = oracle.step(x, x_d, xdd_d, 1e-3)
         np.testing.assert_allclose(u_fast, u_oracle, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.theta_f, oracle.theta_f, rtol=0, atol=1e-9)

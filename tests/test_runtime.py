@@ -56,7 +56,7 @@ class ScriptedPacer:
 
 
 class RecordingController:
-    """The config's controller, remembering the dt it was stepped with."""
+    """The config's controller, remembering the dt it adapted over."""
 
     def __init__(self, inner):
         self.inner = inner
@@ -65,9 +65,12 @@ class RecordingController:
     def reset(self):
         self.inner.reset()
 
-    def step(self, x, x_d, xdd_d, dt):
+    def command(self, x, x_d, xdd_d):
+        return self.inner.command(x, x_d, xdd_d)
+
+    def adapt(self, dt):
         self.dts.append(dt)
-        return self.inner.step(x, x_d, xdd_d, dt)
+        self.inner.adapt(dt)
 
     def adaptation(self):
         return self.inner.adaptation()
@@ -162,8 +165,11 @@ class RaisingController:
     def reset(self):
         pass
 
-    def step(self, x, x_d, xdd_d, dt):
+    def command(self, x, x_d, xdd_d):
         raise ZeroDivisionError("a bug in a controller")
+
+    def adapt(self, dt):
+        pass
 
     def adaptation(self):
         return None

@@ -128,8 +128,8 @@ def test_the_cli_says_what_the_motors_hold_when_the_stops_zero_volt_write_fails(
 
 class OverflowingEstimate:
     """The paper's law whose estimate overflows at a given tick: the command it returns stays
-    finite, its reported adaptation holds an infinite norm (as ||Theta_f|| does with a huge
-    adaptation gain)."""
+    finite, its reported adaptation after that tick holds an infinite norm (as ||Theta_f||
+    does with a huge adaptation gain)."""
 
     def __init__(self, law, overflow_at_tick: int):
         self.law = law
@@ -140,9 +140,12 @@ class OverflowingEstimate:
         self.law.reset()
         self.ticks = 0
 
-    def step(self, x, x_d, xdd_d, dt):
+    def command(self, x, x_d, xdd_d):
         self.ticks += 1
-        return self.law.step(x, x_d, xdd_d, dt)
+        return self.law.command(x, x_d, xdd_d)
+
+    def adapt(self, dt):
+        self.law.adapt(dt)
 
     def adaptation(self):
         adaptation = self.law.adaptation()
@@ -163,7 +166,9 @@ def test_a_controller_state_that_is_not_finite_is_a_fault_never_a_null(tmp_path,
     assert faults == [("controller_fault", "ControllerFault: controller state is not finite: "
                                            "norm_theta_f = inf")]
     command = run.series("/crane/command")
-    assert len(command["t"]) == 19 + 1  # the overflowing tick's command was never sent; 0 V
+    # The overflowing tick's command came from the state before it and was sent (and logged);
+    # no command came from the state it left: the next entry is the stop's 0 V.
+    assert len(command["t"]) == 20 + 1
     np.testing.assert_array_equal(command["u_applied"][-1], [0.0, 0.0])
     assert len(run.series("/controller/adaptation")["t"]) == 19
     assert result.steps == 19

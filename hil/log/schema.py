@@ -276,7 +276,8 @@ TOPICS: dict[str, dict] = {
         read_s=_number("read_s", "Duration of the driver read.", "s"),
         update_s=_number(
             "update_s",
-            "Duration of sensing, reference, controller and safety layer.",
+            "Duration of sensing, reference, the controller's command and the safety "
+            "layer (the adaptation follows the write, in total_s).",
             "s",
         ),
         write_s=_number("write_s", "Duration of the driver write.", "s"),
