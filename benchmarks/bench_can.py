@@ -3,17 +3,19 @@ frames and bus load of a 1 kHz run.
 
     python benchmarks/bench_can.py [--duration S] [--rate HZ] [--bus virtual udp_multicast socketcan]
 
-End to end: from an encoder sample leaving the crane emulator (its EncoderB sent) to the
-MotorCommand that answers it arriving back at the emulator, with the runtime of
-configs/vcan.yaml (driver pacing: a tick on each sample, one command per tick, the controller
-and the safety layer in between). A command names the sample it answers (MotorCommand.sample);
-a sample that no command answered counts as unanswered (the runtime skipped it: it was a period
-or more late) and is left out of the statistics.
+End to end: from the crane emulator handing the sample's EncoderB (the frame that completes
+it) to python-can, to the MotorCommand that answers it reaching the emulator's receive
+callback, before the emulator checks it, with the runtime of configs/vcan.yaml (driver pacing:
+a tick on each sample, one command per tick, the controller and the safety layer in between).
+A command names the sample it answers (MotorCommand.sample); a sample that no command answered
+counts as unanswered (the runtime skipped it: it was a period or more late) and is left out of
+the statistics.
 
 Bare: the same measuring node (an event loop receiving as the emulator does, a frame every
 period on a PeriodicTimer) sends an 8-byte frame, and a second node that is nothing but
 python-can (`bus.recv()`, `bus.send()`, scheduled as the runtime is) sends it back; the round
-trip is timed at the sender.
+trip is timed at the sender between the same two points: the frame handed to python-can, the
+answer reaching the receive callback.
 The ratio end to end / bare, medians, is what the runtime adds to what python-can costs.
 
 - virtual: the emulator and the runtime's control loop in this process, one event loop; the
@@ -70,7 +72,9 @@ from hil.pacing import DriverPacer  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 VCAN_YAML = REPO / "configs" / "vcan.yaml"
 IN_NETNS = REPO / "scripts" / "in-netns.sh"
-PING_ID, ECHO_ID = 0x181, 0x100  # the bare round trip's frames: as an EncoderB out, a MotorCommand back
+ENCODER_B_ID = DATABASE.get_message_by_name("EncoderB").frame_id
+# The bare round trip's frames: as an EncoderB out, a MotorCommand back.
+PING_ID, ECHO_ID = ENCODER_B_ID, DATABASE.get_message_by_name("MotorCommand").frame_id
 
 # The bare echo node: python-can and nothing else, scheduled as `crane-hil run --realtime`
 # schedules the runtime's loop (SCHED_FIFO where permitted, on the last core), so that the two
@@ -103,13 +107,22 @@ class TimedEmulator(CraneEmulator):
         self.frames_at_first_command: Counter[str] | None = None
         self.frames_at_last_command: Counter[str] = Counter()
         self.runtime_timing = ""  # the runtime's own tick phases, as it printed them
+        # The node's own send and receive callback, timed where the bare round trip is timed.
+        self._send, self.node.send = self.node.send, self._timed_send
+        self._receive, self.node.on_message_received = self.node.on_message_received, self._timed_receive
+        self._arrived = 0.0  # when the frame being received reached the callback
 
-    def _publish(self, tick: int, t: float) -> None:
-        super()._publish(tick, t)
-        self.sample_times[self.sequence % SEQUENCE_MODULUS] = time.monotonic()
+    def _timed_send(self, frame: can.Message) -> None:
+        if frame.arbitration_id == ENCODER_B_ID:  # _publish numbered the sample before sending it
+            self.sample_times[self.sequence % SEQUENCE_MODULUS] = time.monotonic()
+        self._send(frame)
+
+    def _timed_receive(self, message: can.Message) -> None:
+        self._arrived = time.monotonic()
+        self._receive(message)
 
     def _on_command(self, signals: dict, now: float) -> None:
-        arrived = time.monotonic()
+        arrived = self._arrived
         self.command_times.append(arrived)
         self.answers.append((signals["sample"], arrived))
         frames = self.node.sent + self.node.checker.accepted

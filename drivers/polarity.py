@@ -67,6 +67,6 @@ class Polarity:
 
     def measurement(self, measurement: Measurement) -> Measurement:
         """A raw measurement (counts and switch levels as the rig reports them) in the model's terms."""
-        return measurement._replace(counts=self.counts(measurement.counts),
-                                    limit_switches=self.limit_switches(measurement.limit_switches))
+        return Measurement(measurement.t, self.counts(measurement.counts),
+                           self.limit_switches(measurement.limit_switches))
 

@@ -233,6 +233,11 @@ def receive_on_loop(bus: can.BusABC, listener: can.Listener) -> Callable[[], Non
     return stop_reading
 
 
+def _resolve(waiting: asyncio.Future[bool] | None, value: bool) -> None:
+    if waiting is not None and not waiting.done():
+        waiting.set_result(value)
+
+
 def describe_error_frame(frame: can.Message) -> str:
     classes = [name for bit, name in _ERROR_CLASSES.items() if frame.arbitration_id & bit]
     return f"CAN error frame 0x{frame.arbitration_id:03X} ({', '.join(classes) or 'no error class'})"
@@ -316,7 +321,8 @@ class CanDriver(Driver):
             raise DriverOptionError("the crane on a CAN bus runs in real time: run with --realtime")
         self._node: CanNode | None = None
         self._assembler = EncoderAssembler()
-        self._frame_arrived = asyncio.Event()  # set on every valid frame and on a failure
+        # What `_wait_for` awaits: True on a valid frame or a failure, False at its deadline.
+        self._waiting: asyncio.Future[bool] | None = None
         self.samples = 0  # complete encoder samples accepted so far
         self.rejected: Counter[str] = Counter()  # complete samples refused: "stale_sample"
         self._newest: tuple[EncoderSample, int] | None = None  # the newest accepted sample, its free-running sequence
@@ -463,7 +469,7 @@ class CanDriver(Driver):
             sample = self._assembler.add(frame)
             if sample is not None:
                 self._on_sample(sample)
-        self._frame_arrived.set()
+        self._wake()
 
     def _on_status(self, signals: dict) -> None:
         self._statuses += 1
@@ -508,7 +514,11 @@ class CanDriver(Driver):
     def _fail(self, reason: str) -> None:
         if self._failure is None:
             self._failure = reason
-        self._frame_arrived.set()
+        self._wake()
+
+    def _wake(self) -> None:
+        """A valid frame or a failure: `_wait_for` looks again."""
+        _resolve(self._waiting, True)
 
     def _raise_if_failed(self) -> None:
         if self._failure is not None:
@@ -524,18 +534,25 @@ class CanDriver(Driver):
                 f"(lockstep_timeout_s): it is gone")
 
     async def _wait_for(self, ready: Callable[[], bool], deadline: float, timed_out: Callable[[], str]) -> None:
-        """Until ready() (checked after every valid frame) or a failure; DriverError at the deadline."""
+        """Until ready() (checked after every valid frame) or a failure; DriverError at the deadline
+        (time.monotonic(), the event loop's clock)."""
+        loop = asyncio.get_running_loop()
         while True:
             self._raise_if_failed()
             if ready():
                 return
-            self._frame_arrived.clear()
+            # A future and a timer of its own: the wait for each sample lies between the sample
+            # and its command, and this costs less than an Event inside asyncio.timeout_at.
+            waiting = self._waiting = loop.create_future()
+            deadline_passed = loop.call_at(deadline, _resolve, waiting, False)
             try:
-                async with asyncio.timeout_at(deadline):
-                    await self._frame_arrived.wait()
-            except TimeoutError:
+                woken = await waiting
+            finally:
+                deadline_passed.cancel()
+                self._waiting = None
+            if not woken:
                 self._raise_if_failed()
-                raise DriverError(timed_out()) from None
+                raise DriverError(timed_out())
 
     # --- sending ---
 

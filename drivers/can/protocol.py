@@ -178,6 +178,10 @@ class MessageCodec:
                                  {name: code for code, name in choices.items()} if choices else None))
         self._fields = tuple(fields)
         self.fields = {field.name: field for field in fields}  # by signal name, in the DBC's order
+        # The same as plain tuples, unpacked in the per-frame loops: a NamedTuple's fields cost an
+        # attribute lookup each, and a frame has up to 40 of them.
+        self._unpacking = tuple((f.name, f.start, f.mask, f.sign_bit, f.raw_min, f.raw_max, f.choices,
+                                 f.integral, f.scale, f.offset) for f in fields)
         counter = next((self.fields[name] for name in COUNTER_SIGNALS if name in self.fields), None)
         if counter is None:
             raise ValueError(f"{message.name} has no counter signal")
@@ -188,6 +192,8 @@ class MessageCodec:
         # A sample sequence narrower than the sample's own (EncoderB's low byte): its checksum
         # covers the sequence's high byte too (see `checksum`).
         self.sequence_high_in_checksum = counter.name == "sequence" and self.counter_modulus < SEQUENCE_MODULUS
+        # What encode scales: every signal but the checksum and the counter.
+        self._values = tuple(f for f in fields if f.name not in ("checksum", counter.name))
 
     def encode(self, values: dict[str, Any]) -> bytearray:
         """The frame's bytes for `values` (physical; enum names or codes), the checksum filled in.
@@ -195,18 +201,12 @@ class MessageCodec:
         The counter may be free-running: the frame carries it modulo its width (and EncoderB's
         checksum the high byte of its 16 bits). Every signal but the checksum must be given.
         """
-        word = 0
-        for field in self._fields:
-            if field.name == "checksum":
-                continue
-            value = values[field.name]
-            if field.name == self.counter_signal:
-                raw = value & field.mask
-            else:
-                raw = self._raw(field, value)
-            word |= (raw & field.mask) << field.start
+        counter = values[self.counter_signal]
+        word = (counter & self.counter_mask) << self.counter_start
+        for field in self._values:
+            word |= (self._raw(field, values[field.name]) & field.mask) << field.start
         data = bytearray(word.to_bytes(self.length, "little"))
-        sequence_high = (values[self.counter_signal] >> 8) & 0xFF if self.sequence_high_in_checksum else None
+        sequence_high = (counter >> 8) & 0xFF if self.sequence_high_in_checksum else None
         data[0] = checksum(data[1:], self.frame_id, sequence_high)
         return data
 
@@ -235,22 +235,25 @@ class MessageCodec:
     def decode(self, data: bytes) -> tuple[dict[str, Any], str | None]:
         """The physical values of a frame's signals (enum codes as names), and why the frame is
         invalid ("out_of_range", "undefined_value") or None."""
-        word = int.from_bytes(data, "little")
+        return self.decode_word(int.from_bytes(data, "little"))
+
+    def decode_word(self, word: int) -> tuple[dict[str, Any], str | None]:
+        """`decode` of the frame's bytes as one little-endian integer."""
         values: dict[str, Any] = {}
         problem = None
-        for field in self._fields:
-            raw = word >> field.start & field.mask
-            if field.sign_bit and raw & field.sign_bit:
-                raw -= field.mask + 1
-            if not field.raw_min <= raw <= field.raw_max:
+        for name, start, mask, sign_bit, raw_min, raw_max, choices, integral, scale, offset in self._unpacking:
+            raw = word >> start & mask
+            if sign_bit and raw & sign_bit:
+                raw -= mask + 1
+            if not raw_min <= raw <= raw_max:
                 problem = problem or "out_of_range"
-            if field.choices is not None:
-                name = field.choices.get(raw)
-                if name is None:
+            if choices is not None:
+                choice = choices.get(raw)
+                if choice is None:
                     problem = problem or "undefined_value"
-                values[field.name] = name if name is not None else raw
+                values[name] = choice if choice is not None else raw
             else:
-                values[field.name] = raw if field.integral else raw * field.scale + field.offset
+                values[name] = raw if integral else raw * scale + offset
         return values, problem
 
 
@@ -467,7 +470,8 @@ class FrameChecker:
                 return _Rejection("bad_checksum", codec)
         elif data[0] != checksum(data[1:], codec.frame_id):
             return _Rejection("bad_checksum", codec)
-        counter = codec.counter_of(data)
+        word = int.from_bytes(data, "little")
+        counter = word >> codec.counter_start & codec.counter_mask
         problem = self._follow_counter(codec, counter)
         if codec.name == ENCODER_MESSAGES[0] and problem not in ("repeated_counter", "skipped_counter"):
             self._sequence_high = counter >> 8  # an EncoderA in sequence: its EncoderB comes next
@@ -475,7 +479,7 @@ class FrameChecker:
             return None
         if problem is not None:
             return _Rejection(problem, codec)
-        signals, problem = codec.decode(data)
+        signals, problem = codec.decode_word(word)
         if problem is not None:
             return _Rejection(problem, codec)
         self.accepted[codec.name] += 1
@@ -581,7 +585,8 @@ class EncoderAssembler:
             self.incomplete += 1 + (first is not None)
             return None
         signals = {**first.signals, **frame.signals}
-        self.latest = EncoderSample(first.signals["sequence"], tuple(signals[channel] for channel in ENCODER_CHANNELS))
+        counts = tuple([signals[channel] for channel in ENCODER_CHANNELS])
+        self.latest = EncoderSample(first.signals["sequence"], counts)
         self.completed += 1
         return self.latest
 
