@@ -304,9 +304,10 @@ def stats_us(times: np.ndarray) -> str:
 def main(args: argparse.Namespace) -> None:
     logging.getLogger("crane_hil").setLevel(logging.ERROR)  # the loop's overrun warnings: "unanswered" counts them
     rate = args.rate or load_config(VCAN_YAML).control_rate_hz
-    print(f"config vcan (driver pacing), {args.duration:g} s per bus at {rate:g} Hz; end to end: an encoder "
-          f"sample leaving the emulator -> the MotorCommand answering it arriving back; bare: python-can's "
-          f"own round trip on the same bus (an echo node), timed the same way")
+    print(f"config vcan (driver pacing), {args.duration:g} s per bus at {rate:g} Hz; end to end: a sample's "
+          f"EncoderB handed to python-can at the emulator -> the MotorCommand answering it reaching the "
+          f"emulator's receive callback; bare: python-can's own round trip on the same bus (an echo node), "
+          f"timed between the same two points")
     tables = {}
     with tempfile.TemporaryDirectory() as scratch:
         for interface in args.bus:

@@ -257,10 +257,10 @@ def _adapt(W, state, gains, xi, dt):
     for q in range(4):  # (49)
         keep = 1.0 - gamma_f[q] * dt * pull
         rate = s[q] * gamma_f[q] * dt
+        theta = W[q]
         for j in range(n):
-            value = W[q, j] * keep + rate * xi[j]
-            W[q, j] = value
-            stepped_f += value * value
+            theta[j] = theta[j] * keep + rate * xi[j]
+        stepped_f += _sum_of_squares(theta)
     # (50) with (63): a rule outside [b, c] that would step further out moves less, fading to
     # no step at the margin sigma_g (and back inside beyond it).
     sigma_g = gains.sigma_g
@@ -276,10 +276,27 @@ def _adapt(W, state, gains, xi, dt):
                 factor = min(1.0, 1.0 + (high - value) / sigma_g)
             elif rate < 0.0 and value < low:
                 factor = min(1.0, 1.0 + (value - low) / sigma_g)
-            value += rate * factor * xi[j]
-            theta[j] = value
-            stepped_g += value * value
+            theta[j] = value + rate * factor * xi[j]
+        stepped_g += _sum_of_squares(theta)
     state.norms[0], state.norms[1] = np.sqrt(stepped_f), np.sqrt(stepped_g)
+
+
+@numba.njit(cache=True)
+def _sum_of_squares(row):
+    """sum(row ** 2) in a fixed order, in four running sums: one sum is a chain of dependent
+    additions (some 15 us a tick over Theta's 12 N entries), four run side by side (some 4 us);
+    written out, not through BLAS, whose order depends on the CPU's kernel."""
+    a0 = a1 = a2 = a3 = 0.0
+    n = row.size
+    stop = n - n % 4
+    for j in range(0, stop, 4):
+        a0 += row[j] * row[j]
+        a1 += row[j + 1] * row[j + 1]
+        a2 += row[j + 2] * row[j + 2]
+        a3 += row[j + 3] * row[j + 3]
+    for j in range(stop, n):
+        a0 += row[j] * row[j]
+    return (a0 + a1) + (a2 + a3)
 
 
 @numba.njit(cache=True)

@@ -19,7 +19,7 @@ Any driver can take these options in three lines, its options model subclassing
 `drivers.options.PolarityOptions` (the board drivers get them through drivers/daq/channel_map.py):
 
     self.polarity = Polarity.from_options(self.options)      # in __init__, once the options are parsed
-    return self.polarity.measurement(Measurement(t, counts, switches))        # in read
+    return Measurement(t, self.polarity.counts(counts), self.polarity.limit_switches(levels))  # in read
     trolley, slew = self.polarity.voltages(voltages)                          # in write
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES, Measurement
+from drivers.base import ENCODER_CHANNELS, LIMIT_SWITCHES
 from drivers.options import MOTORS, PolarityOptions
 
 
@@ -52,8 +52,14 @@ class Polarity:
         return cls(encoder_sign=tuple(options.encoder_sign), motor_sign=tuple(options.motor_sign),
                    switch_active_low=tuple(level == "low" for level in levels))
 
+    def __post_init__(self):
+        # The defaults, as most rigs are wired: counts pass as they are (a read every tick).
+        object.__setattr__(self, "_counts_as_wired", all(sign == 1 for sign in self.encoder_sign))
+
     def counts(self, counts: Sequence[int]) -> tuple[int, ...]:
         """ENCODER_CHANNELS-ordered counts with each encoder's sign applied (raw <-> model)."""
+        if self._counts_as_wired and len(counts) == len(self.encoder_sign):
+            return tuple(counts)
         return tuple([count * sign for count, sign in zip(counts, self.encoder_sign, strict=True)])
 
     def limit_switches(self, states: Sequence[int]) -> tuple[bool, ...]:
@@ -63,10 +69,7 @@ class Polarity:
 
     def voltages(self, volts: Sequence[float] | np.ndarray) -> list[float]:
         """[trolley, slew] volts with each motor's sign applied (model <-> what its amplifier gets)."""
-        return [float(v) * sign for v, sign in zip(volts, self.motor_sign, strict=True)]
-
-    def measurement(self, measurement: Measurement) -> Measurement:
-        """A raw measurement (counts and switch levels as the rig reports them) in the model's terms."""
-        return Measurement(measurement.t, self.counts(measurement.counts),
-                           self.limit_switches(measurement.limit_switches))
+        trolley, slew = volts
+        trolley_sign, slew_sign = self.motor_sign
+        return [float(trolley) * trolley_sign, float(slew) * slew_sign]
 

@@ -324,8 +324,10 @@ class _Axis:
         self._limit = voltage_limit
         self._rate_limit = rate_limit
         self._soft = soft  # (min, max)
+        self._ends = ((1.0, soft[1]), (-1.0, soft[0]))  # (outward direction, soft limit) of each end
         self._switches = switch_positions
         self._dynamics = dynamics
+        self._gain_nominal = dynamics.gain_nominal  # the observer's, every tick
         self._period = period
         # Below this speed the axis counts as standing: one period of full braking takes it off.
         self._standstill_speed = dynamics.gain_min * voltage_limit * period
@@ -382,7 +384,7 @@ class _Axis:
             self._observed, self._velocity = position, velocity
             self._settled = False
         elif dt > 0.0:  # no time passed (or dt is NaN): nothing to learn
-            acceleration = self._dynamics.gain_nominal * self._previous
+            acceleration = self._gain_nominal * self._previous
             predicted = self._observed + self._velocity * dt + 0.5 * acceleration * dt * dt
             residual = position - predicted
             pole = math.exp(-_OBSERVER_BANDWIDTH * dt) if self._settled else 0.0
@@ -496,7 +498,7 @@ class _Axis:
         a soft limit (a start there, or the model's bounds broken), backing in passes, while
         going further out is braked.
         """
-        for outward, limit in ((1.0, self._soft[1]), (-1.0, self._soft[0])):
+        for outward, limit in self._ends:
             room = max(outward * (limit - self._position), 0.0) + self._unpreventable  # beyond: no further
             if self._furthest_bound(outward) <= room:  # far enough inside for any command: skip the plan
                 continue
@@ -526,7 +528,7 @@ class _Axis:
     def _furthest_bound(self, outward: float) -> float:
         """A cheap bound above `_furthest_after` for any candidate: full push for the whole time
         before the plan brakes in full, then the least full braking."""
-        speed = max(self._speed_out(outward), 0.0)
+        speed = max(outward * self._velocity, outward * self._estimate, 0.0)  # `_speed_out`, or 0
         window, push = self._push_window, self._push_most
         top_speed = speed + push * window
         return speed * window + 0.5 * push * window * window + top_speed * top_speed / (2.0 * self._brake_least)

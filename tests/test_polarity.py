@@ -8,7 +8,7 @@ import uuid
 import numpy as np
 import pytest
 
-from drivers.base import DriverOptionError, Measurement
+from drivers.base import DriverOptionError
 from drivers.daq.channel_map import ChannelMap
 from drivers.polarity import Polarity
 from test_daq_board import board_on_pty, run, serial_config, static_plant  # noqa: F401 (fixture)
@@ -24,8 +24,12 @@ def test_each_conversion_is_the_rigs_wiring_and_its_own_inverse():
     assert polarity.counts((10, 20, 30, 40, 50)) == (-10, 20, 30, 40, -50)
     assert polarity.limit_switches((False, False, True, True)) == (True, False, False, True)
     assert polarity.voltages([2.0, -3.0]) == [-2.0, -3.0]
-    raw = Measurement(0.5, (10, 20, 30, 40, 50), (False, False, True, True))
-    assert polarity.measurement(polarity.measurement(raw)) == raw
+    assert polarity.counts(polarity.counts((10, 20, 30, 40, 50))) == (10, 20, 30, 40, 50)
+    assert polarity.limit_switches(polarity.limit_switches((0, 0, 1, 1))) == (False, False, True, True)
+    assert polarity.voltages(polarity.voltages([2.0, -3.0])) == [2.0, -3.0]
+    assert Polarity().counts([1, -2, 3, 4, 5]) == (1, -2, 3, 4, 5)  # as wired: passed as they are
+    with pytest.raises(ValueError):
+        Polarity().counts((1, 2, 3))  # one per encoder, wired or not
     assert Polarity.from_options({"limit_switch_active": "low"}).switch_active_low == (True,) * 4
 
 

@@ -334,7 +334,8 @@ class CanDriver(Driver):
         self._drive_state: str | None = None
         self._nonce: int | None = None
         self.bus_clocked: bool | None = None  # the crane's CraneStatus.bus_clocked, from configure
-        self._limit_switches = (False,) * len(LIMIT_SWITCHES)
+        # Pressed, in the model's terms: converted as each CraneStatus arrives, not at every read.
+        self._limit_switches = self.polarity.limit_switches((False,) * len(LIMIT_SWITCHES))
         self._failure: str | None = None  # why the crane or the bus failed; latched
         self._events: list[tuple[str, str]] = []
         self._active = False
@@ -397,8 +398,8 @@ class CanDriver(Driver):
         if self._origin is None:
             self._origin = self._read_sequence
         period = self.context.period_s
-        return self.polarity.measurement(
-            Measurement((self._read_sequence - self._origin) * period, sample.counts, self._limit_switches))
+        return Measurement((self._read_sequence - self._origin) * period, self.polarity.counts(sample.counts),
+                           self._limit_switches)
 
     async def write(self, voltages: np.ndarray) -> None:
         trolley, slew = self.polarity.voltages(voltages)
@@ -460,20 +461,24 @@ class CanDriver(Driver):
     # --- receiving (on the event loop's thread, from the Notifier) ---
 
     def _on_frame(self, frame: Frame) -> None:
+        """A valid frame. What `_wait_for` waits on (a status, a complete sample, a failure)
+        wakes it; the first half of a sample does not, so that its waiter does not run for
+        nothing while the second half arrives."""
         signals = frame.signals
         if frame.name == "CraneStatus":
             self._on_status(signals)
+            self._wake()
         elif frame.name == "EStop_CRANE":
             self._fail(f"the crane sent an emergency stop (reason: {signals['reason']})")
         else:
             sample = self._assembler.add(frame)
             if sample is not None:
                 self._on_sample(sample)
-        self._wake()
+                self._wake()
 
     def _on_status(self, signals: dict) -> None:
         self._statuses += 1
-        self._limit_switches = tuple(bool(signals[name]) for name in LIMIT_SWITCHES)
+        self._limit_switches = self.polarity.limit_switches([signals[name] for name in LIMIT_SWITCHES])
         self._drive_state = signals["drive_state"]
         self._nonce = signals["nonce"]
         bus_clocked = bool(signals["bus_clocked"])
@@ -534,8 +539,8 @@ class CanDriver(Driver):
                 f"(lockstep_timeout_s): it is gone")
 
     async def _wait_for(self, ready: Callable[[], bool], deadline: float, timed_out: Callable[[], str]) -> None:
-        """Until ready() (checked after every valid frame) or a failure; DriverError at the deadline
-        (time.monotonic(), the event loop's clock)."""
+        """Until ready() (checked after each status and sample) or a failure; DriverError at the
+        deadline (time.monotonic(), the event loop's clock)."""
         loop = asyncio.get_running_loop()
         while True:
             self._raise_if_failed()

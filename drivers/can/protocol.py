@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import math
 from collections import Counter, defaultdict
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
 
@@ -193,7 +192,8 @@ class MessageCodec:
         # covers the sequence's high byte too (see `checksum`).
         self.sequence_high_in_checksum = counter.name == "sequence" and self.counter_modulus < SEQUENCE_MODULUS
         # What encode scales: every signal but the checksum and the counter.
-        self._values = tuple(f for f in fields if f.name not in ("checksum", counter.name))
+        self._packing = tuple((f.name, f.start, f.mask, f.integral, f.scale, f.offset, f.raw_min, f.raw_max, f.codes)
+                              for f in fields if f.name not in ("checksum", counter.name))
 
     def encode(self, values: dict[str, Any]) -> bytearray:
         """The frame's bytes for `values` (physical; enum names or codes), the checksum filled in.
@@ -203,31 +203,31 @@ class MessageCodec:
         """
         counter = values[self.counter_signal]
         word = (counter & self.counter_mask) << self.counter_start
-        for field in self._values:
-            word |= (self._raw(field, values[field.name]) & field.mask) << field.start
+        for name, start, mask, integral, scale, offset, raw_min, raw_max, codes in self._packing:
+            value = values[name]
+            if isinstance(value, str):
+                if codes is None or value not in codes:
+                    raise self._refusal(name, f"no value named {value!r}")
+                raw = codes[value]
+            elif integral:
+                if isinstance(value, float) and not value.is_integer():
+                    raise self._refusal(name, f"{value!r} is not a whole number")
+                raw = int(value)
+            else:
+                if not math.isfinite(value):
+                    raise self._refusal(name, f"{value!r} is not a finite number")
+                raw = round((value - offset) / scale)
+            if not raw_min <= raw <= raw_max:
+                raise self._refusal(name, f"{value!r} is outside its range {raw_min * scale + offset:g}.."
+                                          f"{raw_max * scale + offset:g}")
+            word |= (raw & mask) << start
         data = bytearray(word.to_bytes(self.length, "little"))
         sequence_high = (counter >> 8) & 0xFF if self.sequence_high_in_checksum else None
         data[0] = checksum(data[1:], self.frame_id, sequence_high)
         return data
 
-    def _raw(self, field: SignalLayout, value: Any) -> int:
-        if isinstance(value, str):
-            if field.codes is None or value not in field.codes:
-                raise EncodeError(f"{self.name}.{field.name}: no value named {value!r}")
-            raw = field.codes[value]
-        elif field.integral:
-            if isinstance(value, float) and not value.is_integer():
-                raise EncodeError(f"{self.name}.{field.name}: {value!r} is not a whole number")
-            raw = int(value)
-        else:
-            if not math.isfinite(value):
-                raise EncodeError(f"{self.name}.{field.name}: {value!r} is not a finite number")
-            raw = round((value - field.offset) / field.scale)
-        if not field.raw_min <= raw <= field.raw_max:
-            raise EncodeError(f"{self.name}.{field.name}: {value!r} is outside its range "
-                              f"{field.raw_min * field.scale + field.offset:g}.."
-                              f"{field.raw_max * field.scale + field.offset:g}")
-        return raw
+    def _refusal(self, signal: str, why: str) -> EncodeError:
+        return EncodeError(f"{self.name}.{signal}: {why}")
 
     def counter_of(self, data: bytes) -> int:
         return int.from_bytes(data, "little") >> self.counter_start & self.counter_mask
@@ -354,9 +354,9 @@ def encode_heartbeat(
 # --- the receiving side -------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One valid frame: its DBC message name and its signals.
+class Frame(NamedTuple):
+    """One valid frame: its DBC message name and its signals (a tuple: one is made per frame
+    received, three a millisecond).
 
     Signal values are physical (volts as float, counts and bits as int); an enum signal's value
     is its name from the DBC's value table ("watchdog_tripped").
