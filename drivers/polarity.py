@@ -24,7 +24,7 @@ Any driver can take these options in three lines, its options model subclassing
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Sequence
 
 import numpy as np
@@ -38,6 +38,8 @@ class Polarity:
     encoder_sign: tuple[int, ...] = (1,) * len(ENCODER_CHANNELS)
     motor_sign: tuple[int, ...] = (1,) * len(MOTORS)
     switch_active_low: tuple[bool, ...] = (False,) * len(LIMIT_SWITCHES)
+    # The defaults, as most rigs are wired: counts pass as they are (a read every tick).
+    _counts_as_wired: bool = field(init=False, repr=False, compare=False)
 
     OPTIONS: ClassVar[tuple[str, ...]] = tuple(PolarityOptions.model_fields)
 
@@ -53,7 +55,6 @@ class Polarity:
                    switch_active_low=tuple(level == "low" for level in levels))
 
     def __post_init__(self):
-        # The defaults, as most rigs are wired: counts pass as they are (a read every tick).
         object.__setattr__(self, "_counts_as_wired", all(sign == 1 for sign in self.encoder_sign))
 
     def counts(self, counts: Sequence[int]) -> tuple[int, ...]:

@@ -323,7 +323,6 @@ class _Axis:
         self._switch_names = switch_names  # (min end, max end), as in LIMIT_SWITCHES
         self._limit = voltage_limit
         self._rate_limit = rate_limit
-        self._soft = soft  # (min, max)
         self._ends = ((1.0, soft[1]), (-1.0, soft[0]))  # (outward direction, soft limit) of each end
         self._switches = switch_positions
         self._dynamics = dynamics
@@ -528,7 +527,7 @@ class _Axis:
     def _furthest_bound(self, outward: float) -> float:
         """A cheap bound above `_furthest_after` for any candidate: full push for the whole time
         before the plan brakes in full, then the least full braking."""
-        speed = max(outward * self._velocity, outward * self._estimate, 0.0)  # `_speed_out`, or 0
+        speed = max(self._speed_out(outward), 0.0)
         window, push = self._push_window, self._push_most
         top_speed = speed + push * window
         return speed * window + 0.5 * push * window * window + top_speed * top_speed / (2.0 * self._brake_least)

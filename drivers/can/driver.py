@@ -321,7 +321,7 @@ class CanDriver(Driver):
             raise DriverOptionError("the crane on a CAN bus runs in real time: run with --realtime")
         self._node: CanNode | None = None
         self._assembler = EncoderAssembler()
-        # What `_wait_for` awaits: True on a valid frame or a failure, False at its deadline.
+        # What `_wait_for` awaits: True on a status, a complete sample or a failure, False at its deadline.
         self._waiting: asyncio.Future[bool] | None = None
         self.samples = 0  # complete encoder samples accepted so far
         self.rejected: Counter[str] = Counter()  # complete samples refused: "stale_sample"
@@ -522,7 +522,7 @@ class CanDriver(Driver):
         self._wake()
 
     def _wake(self) -> None:
-        """A valid frame or a failure: `_wait_for` looks again."""
+        """A status, a complete sample or a failure: `_wait_for` looks again."""
         _resolve(self._waiting, True)
 
     def _raise_if_failed(self) -> None:

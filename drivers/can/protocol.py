@@ -175,10 +175,9 @@ class MessageCodec:
                                  (1 << (signal.length - 1)) if signal.is_signed else 0, scale, offset,
                                  integral, raw_min, raw_max, choices,
                                  {name: code for code, name in choices.items()} if choices else None))
-        self._fields = tuple(fields)
         self.fields = {field.name: field for field in fields}  # by signal name, in the DBC's order
-        # The same as plain tuples, unpacked in the per-frame loops: a NamedTuple's fields cost an
-        # attribute lookup each, and a frame has up to 40 of them.
+        # The layouts as plain tuples, unpacked in the per-frame loops: a NamedTuple's fields cost
+        # an attribute lookup each, and a frame has up to 40 of them.
         self._unpacking = tuple((f.name, f.start, f.mask, f.sign_bit, f.raw_min, f.raw_max, f.choices,
                                  f.integral, f.scale, f.offset) for f in fields)
         counter = next((self.fields[name] for name in COUNTER_SIGNALS if name in self.fields), None)
