@@ -97,6 +97,48 @@ def test_missed_deadlines_are_counted_and_skipped(paper_config):
     np.testing.assert_allclose(controller.dts, np.array([1, 1, 3, 1, 2, 1]) * period)
 
 
+class WriteNotingDriver(SimulatedDriver):
+    """The simulated crane, noting each write in a shared list of events."""
+
+    def __init__(self, context, plant, events):
+        super().__init__(context, plant)
+        self.events = events
+
+    async def write(self, voltages):
+        self.events.append("write")
+        await super().write(voltages)
+
+
+class OrderNotingController(RecordingController):
+    """The config's controller, noting its command and its adaptation in the same list."""
+
+    def __init__(self, inner, events):
+        super().__init__(inner)
+        self.events = events
+
+    def command(self, x, x_d, xdd_d):
+        self.events.append("command")
+        return super().command(x, x_d, xdd_d)
+
+    def adapt(self, dt):
+        self.events.append("adapt")
+        super().adapt(dt)
+
+
+def test_a_tick_writes_its_command_before_the_law_adapts(paper_config):
+    """Between a sample and its command lie only sensing, the command and the safety layer: the
+    adaptive law's Euler step (48)-(50) follows the write."""
+    events: list[str] = []
+    period = paper_config.control_period_s
+    context = DriverContext(period_s=period, pacing="timer", realtime=False)
+    driver = WriteNotingDriver(context, build.plant_config(paper_config), events)
+    controller = OrderNotingController(build.controller(paper_config), events)
+    loop = make_loop(paper_config, LockstepPacer(period), driver=driver, controller=controller)
+    result = asyncio.run(loop.run(10 * period))
+    assert result.fault is None and result.steps == 10
+    assert events == ["command", "write", "adapt"] * 10 + ["write"]  # then the stop's 0 V
+
+
 class SkippingSamplesDriver(SimulatedDriver):
     """A hardware-clocked board whose samples come at scripted indices (gaps: missed samples)."""
 
