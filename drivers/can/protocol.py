@@ -229,7 +229,11 @@ class MessageCodec:
         return EncodeError(f"{self.name}.{signal}: {why}")
 
     def counter_of(self, data: bytes) -> int:
-        return int.from_bytes(data, "little") >> self.counter_start & self.counter_mask
+        return self.counter_of_word(int.from_bytes(data, "little"))
+
+    def counter_of_word(self, word: int) -> int:
+        """`counter_of` the frame's bytes as one little-endian integer."""
+        return word >> self.counter_start & self.counter_mask
 
     def decode(self, data: bytes) -> tuple[dict[str, Any], str | None]:
         """The physical values of a frame's signals (enum codes as names), and why the frame is
@@ -470,7 +474,7 @@ class FrameChecker:
         elif data[0] != checksum(data[1:], codec.frame_id):
             return _Rejection("bad_checksum", codec)
         word = int.from_bytes(data, "little")
-        counter = word >> codec.counter_start & codec.counter_mask
+        counter = codec.counter_of_word(word)
         problem = self._follow_counter(codec, counter)
         if codec.name == ENCODER_MESSAGES[0] and problem not in ("repeated_counter", "skipped_counter"):
             self._sequence_high = counter >> 8  # an EncoderA in sequence: its EncoderB comes next
