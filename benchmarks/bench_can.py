@@ -1,7 +1,7 @@
 """Round trip over the CAN bus, beside the bare python-can round trip on the same bus, and the
 frames and bus load of a 1 kHz run.
 
-    python benchmarks/bench_can.py [--duration S] [--rate HZ] [--bus virtual udp_multicast socketcan]
+    python benchmarks/bench_can.py [--duration S] [--rounds N] [--rate HZ] [--bus virtual udp_multicast socketcan]
 
 End to end: from the crane emulator handing the sample's EncoderB (the frame that completes
 it) to python-can, to the MotorCommand that answers it reaching the emulator's receive
@@ -16,7 +16,9 @@ period on a PeriodicTimer) sends an 8-byte frame, and a second node that is noth
 python-can (`bus.recv()`, `bus.send()`, scheduled as the runtime is) sends it back; the round
 trip is timed at the sender between the same two points: the frame handed to python-can, the
 answer reaching the receive callback.
-The ratio end to end / bare, medians, is what the runtime adds to what python-can costs.
+The ratio end to end / bare, medians, is what the runtime adds to what python-can costs. Each
+round measures the bare round trip, then the runtime's, then the bare one again, and gives a
+ratio of its own; the verdict is the median of the rounds' ratios (see `measure_rounds` for why).
 
 - virtual: the emulator and the runtime's control loop in this process, one event loop; the
   bare echo on a thread of this process.
@@ -32,7 +34,7 @@ Frames per second are counted at the emulator (what it sent, and the valid frame
 between the first and the last command; the bus load adds their worst-case bits per frame
 (drivers.can.protocol.frame_bits) and divides by the DBC's bit rate. The loop's gap limit and
 the feedback and watchdog timeouts are relaxed, so that a pause of this shared VM ends no run.
-`--duration 1` is a smoke run of a few seconds.
+`--duration 1 --rounds 2` is a smoke run of a few seconds.
 """
 from __future__ import annotations
 
@@ -50,6 +52,7 @@ import threading
 import time
 import uuid
 from collections import Counter
+from typing import NamedTuple
 from pathlib import Path
 
 import can
@@ -301,13 +304,40 @@ def stats_us(times: np.ndarray) -> str:
     return f"median {median:6.0f} us   p99 {p99:6.0f} us   max {times.max() * 1e6:6.0f} us"
 
 
+class Round(NamedTuple):
+    latency: np.ndarray  # end to end, s, one per answered sample
+    unanswered: int
+    bare: np.ndarray  # bare round trips, s: half before the runtime's run, half after
+    emulator: TimedEmulator
+
+    @property
+    def ratio(self) -> float:
+        return float(np.median(self.latency) / np.median(self.bare))
+
+
+def measure_rounds(config_path: Path, options: dict, rate: float, args: argparse.Namespace) -> list[Round]:
+    """`args.rounds` rounds, each: the bare round trip, the runtime's, the bare round trip again
+    (a quarter, a half, a quarter of the round), so that each ratio compares measurements taken
+    within seconds of each other: this shared machine's speed drifts by tens of percent from one
+    minute to the next, and the two measurements are affected alike only when close in time."""
+    rounds = []
+    share = args.duration / args.rounds
+    for _ in range(args.rounds):
+        before = bare_round_trips(options, 1.0 / rate, share / 2)
+        emulator = measure_as_a_user_runs_it(config_path, share)
+        after = bare_round_trips(options, 1.0 / rate, share / 2)
+        latency, unanswered = latencies(emulator)
+        rounds.append(Round(latency, unanswered, np.concatenate([before, after]), emulator))
+    return rounds
+
+
 def main(args: argparse.Namespace) -> None:
     logging.getLogger("crane_hil").setLevel(logging.ERROR)  # the loop's overrun warnings: "unanswered" counts them
     rate = args.rate or load_config(VCAN_YAML).control_rate_hz
-    print(f"config vcan (driver pacing), {args.duration:g} s per bus at {rate:g} Hz; end to end: a sample's "
-          f"EncoderB handed to python-can at the emulator -> the MotorCommand answering it reaching the "
-          f"emulator's receive callback; bare: python-can's own round trip on the same bus (an echo node), "
-          f"timed between the same two points")
+    print(f"config vcan (driver pacing), {args.duration:g} s per bus at {rate:g} Hz in {args.rounds} round(s); "
+          f"end to end: a sample's EncoderB handed to python-can at the emulator -> the MotorCommand answering "
+          f"it reaching the emulator's receive callback; bare: python-can's own round trip on the same bus (an "
+          f"echo node), timed between the same two points")
     tables = {}
     with tempfile.TemporaryDirectory() as scratch:
         for interface in args.bus:
@@ -319,34 +349,40 @@ def main(args: argparse.Namespace) -> None:
             config_path.write_text(yaml.safe_dump({
                 "extends": str(VCAN_YAML), "control_rate_hz": rate, "runtime": {"gap_limit_s": 5.0},
                 "driver": {"options": {**options, "feedback_timeout_s": 1.0, "watchdog_s": 0.5}}}))
-            # Bare round trips before and after, half the duration each: a load that drifts on this
-            # shared machine weighs on both measurements alike.
-            before = bare_round_trips(options, 1.0 / rate, args.duration / 2)
-            emulator = measure_as_a_user_runs_it(config_path, args.duration)
-            latency, unanswered = latencies(emulator)
-            bare = np.concatenate([before, bare_round_trips(options, 1.0 / rate, args.duration / 2)])
+            rounds = measure_rounds(config_path, options, rate, args)
+            latency = np.concatenate([r.latency for r in rounds])
+            bare = np.concatenate([r.bare for r in rounds])
+            ratios = [r.ratio for r in rounds]
             where = "one process" if interface == "virtual" else "two processes"
             print(f"{interface:14s} ({where}): end to end {stats_us(latency)}   {len(latency)} samples answered, "
-                  f"{unanswered} unanswered")
-            print(f"{'':14s} bare python-can:  {stats_us(bare)}   {len(bare)} round trips (half before, "
-                  f"half after)")
-            print(f"{'':14s} ratio end to end / bare (medians): {np.median(latency) / np.median(bare):.2f}")
-            print("               the runtime's ticks: " + emulator.runtime_timing.replace("\n", "\n" + " " * 15))
-            tables[interface] = frame_rates(emulator)
+                  f"{sum(r.unanswered for r in rounds)} unanswered")
+            print(f"{'':14s} bare python-can:  {stats_us(bare)}   {len(bare)} round trips (around each round's "
+                  f"run, half before, half after)")
+            print(f"{'':14s} ratio end to end / bare (medians), by round: {', '.join(f'{r:.2f}' for r in ratios)}; "
+                  f"median {np.median(ratios):.2f}: {'within' if np.median(ratios) <= 2.0 else 'above'} the "
+                  f"goal of 2")
+            print("               the runtime's ticks, last round: "
+                  + rounds[-1].emulator.runtime_timing.replace("\n", "\n" + " " * 15))
+            tables[interface] = frame_rates(rounds[-1].emulator)
     _, bitrate = bus_load()
     for interface, rows in tables.items():
-        print(f"\nframes on the bus, {interface} run at {rate:g} Hz, as counted at the emulator "
+        print(f"\nframes on the bus, {interface} run at {rate:g} Hz, as counted at the emulator, last round "
               f"({bitrate / 1e6:g} Mbit/s):")
         print(format_bus_load(rows, bitrate))
 
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=10.0, help="seconds of each run (default 10)")
+    parser.add_argument("--duration", type=float, default=10.0,
+                        help="seconds of the runtime's runs per bus, all rounds together (default 10)")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds the duration is split into (default 5)")
     parser.add_argument("--rate", type=float, help="control rate, Hz (default: configs/vcan.yaml's)")
     parser.add_argument("--bus", nargs="+", choices=["virtual", "udp_multicast", "socketcan"],
                         default=["virtual", "udp_multicast", "socketcan"])
-    return parser.parse_args()
+    args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error(f"--rounds must be at least 1: {args.rounds}")
+    return args
 
 
 if __name__ == "__main__":
