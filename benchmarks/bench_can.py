@@ -21,7 +21,8 @@ round measures the bare round trip, then the runtime's, then the bare one again,
 ratio of its own; the verdict is the median of the rounds' ratios (see `measure_rounds` for why).
 
 - virtual: the emulator and the runtime's control loop in this process, one event loop; the
-  bare echo on a thread of this process.
+  bare echo on a thread of this process. Both runs are scheduled as `crane-hil run --realtime`
+  schedules its loop, with every thread of the run on the one core.
 - udp_multicast, socketcan (where vcan0 exists): the emulator here, `crane-hil run --realtime`
   as a second process; the bare echo a second process too.
 
@@ -127,7 +128,8 @@ class TimedEmulator(CraneEmulator):
     def _on_command(self, signals: dict, now: float) -> None:
         arrived = self._arrived
         self.command_times.append(arrived)
-        self.answers.append((signals["sample"], arrived))
+        if signals["enable"]:  # a tick's command; those of the activation (enable = 0) answer no tick
+            self.answers.append((signals["sample"], arrived))
         frames = self.node.sent + self.node.checker.accepted
         if self.frames_at_first_command is None:
             self.frames_at_first_command = frames
@@ -206,8 +208,13 @@ def measure_as_a_user_runs_it(config_path: Path, duration_s: float) -> TimedEmul
     not pinned: pinned beside the runtime, the two would share one core."""
     if load_config(config_path).driver.options["interface"] != "virtual":
         return asyncio.run(measure(config_path, duration_s))
-    with runtime._realtime_settings(True, None, load_config(VCAN_YAML).runtime.realtime_priority):
+    with realtime_as_configured():
         return asyncio.run(measure(config_path, duration_s))
+
+
+def realtime_as_configured():
+    """`crane-hil run --realtime`'s scheduling of configs/vcan.yaml, for this thread."""
+    return runtime._realtime_settings(True, None, load_config(VCAN_YAML).runtime.realtime_priority)
 
 
 def latencies(emulator: TimedEmulator) -> tuple[np.ndarray, int]:
@@ -268,14 +275,17 @@ def bare_round_trips(options: dict, period_s: float, duration_s: float) -> np.nd
                     if message is not None and message.arbitration_id == PING_ID:
                         echo_bus.send(can.Message(arbitration_id=ECHO_ID, data=message.data, is_extended_id=False))
 
-            thread = threading.Thread(target=echo, daemon=True)
-            thread.start()
-            try:
-                asyncio.run(pinger.run(period_s, duration_s))
-            finally:
-                stop.set()
-                thread.join()
-                echo_bus.shutdown()
+            # Scheduled as the runtime's virtual run is: all of it on one core at SCHED_FIFO (the
+            # threads started inside inherit both).
+            with realtime_as_configured():
+                thread = threading.Thread(target=echo, daemon=True)
+                thread.start()
+                try:
+                    asyncio.run(pinger.run(period_s, duration_s))
+                finally:
+                    stop.set()
+                    thread.join()
+                    echo_bus.shutdown()
         else:
             priority = load_config(VCAN_YAML).runtime.realtime_priority or 0
             echo = subprocess.Popen([sys.executable, "-c", ECHO, json.dumps(settings), str(priority)],
