@@ -325,17 +325,17 @@ class Round(NamedTuple):
         return float(np.median(self.latency) / np.median(self.bare))
 
 
-def measure_rounds(config_path: Path, options: dict, rate: float, args: argparse.Namespace) -> list[Round]:
-    """`args.rounds` rounds, each: the bare round trip, the runtime's, the bare round trip again
+def measure_rounds(config_path: Path, options: dict, period_s: float, duration_s: float, count: int) -> list[Round]:
+    """`count` rounds, `duration_s` of the runtime's runs in all, each: the bare round trip, the runtime's, the bare round trip again
     (a quarter, a half, a quarter of the round), so that each ratio compares measurements taken
     within seconds of each other: this shared machine's speed drifts by tens of percent from one
     minute to the next, and the two measurements are affected alike only when close in time."""
     rounds = []
-    share = args.duration / args.rounds
-    for _ in range(args.rounds):
-        before = bare_round_trips(options, 1.0 / rate, share / 2)
+    share = duration_s / count
+    for _ in range(count):
+        before = bare_round_trips(options, period_s, share / 2)
         emulator = measure_as_a_user_runs_it(config_path, share)
-        after = bare_round_trips(options, 1.0 / rate, share / 2)
+        after = bare_round_trips(options, period_s, share / 2)
         latency, unanswered = latencies(emulator)
         rounds.append(Round(latency, unanswered, np.concatenate([before, after]), emulator))
     return rounds
@@ -359,7 +359,7 @@ def main(args: argparse.Namespace) -> None:
             config_path.write_text(yaml.safe_dump({
                 "extends": str(VCAN_YAML), "control_rate_hz": rate, "runtime": {"gap_limit_s": 5.0},
                 "driver": {"options": {**options, "feedback_timeout_s": 1.0, "watchdog_s": 0.5}}}))
-            rounds = measure_rounds(config_path, options, rate, args)
+            rounds = measure_rounds(config_path, options, 1.0 / rate, args.duration, args.rounds)
             latency = np.concatenate([r.latency for r in rounds])
             bare = np.concatenate([r.bare for r in rounds])
             ratios = [r.ratio for r in rounds]
