@@ -53,8 +53,8 @@ import threading
 import time
 import uuid
 from collections import Counter
-from typing import NamedTuple
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import numpy as np
@@ -79,6 +79,7 @@ IN_NETNS = REPO / "scripts" / "in-netns.sh"
 ENCODER_B_ID = DATABASE.get_message_by_name("EncoderB").frame_id
 # The bare round trip's frames: as an EncoderB out, a MotorCommand back.
 PING_ID, ECHO_ID = ENCODER_B_ID, DATABASE.get_message_by_name("MotorCommand").frame_id
+GOAL_RATIO = 2.0  # end to end / bare, at most (issue 9)
 
 # The bare echo node: python-can and nothing else, scheduled as `crane-hil run --realtime`
 # schedules the runtime's loop (SCHED_FIFO where permitted, on the last core), so that the two
@@ -326,10 +327,11 @@ class Round(NamedTuple):
 
 
 def measure_rounds(config_path: Path, options: dict, period_s: float, duration_s: float, count: int) -> list[Round]:
-    """`count` rounds, `duration_s` of the runtime's runs in all, each: the bare round trip, the runtime's, the bare round trip again
-    (a quarter, a half, a quarter of the round), so that each ratio compares measurements taken
-    within seconds of each other: this shared machine's speed drifts by tens of percent from one
-    minute to the next, and the two measurements are affected alike only when close in time."""
+    """`count` rounds, `duration_s` of the runtime's runs in all, each: the bare round trip, the
+    runtime's, the bare round trip again (a quarter, a half, a quarter of the round), so that each
+    ratio compares measurements taken within seconds of each other: this shared machine's speed
+    drifts by tens of percent from one minute to the next, and the two measurements are affected
+    alike only when close in time."""
     rounds = []
     share = duration_s / count
     for _ in range(count):
@@ -369,8 +371,8 @@ def main(args: argparse.Namespace) -> None:
             print(f"{'':14s} bare python-can:  {stats_us(bare)}   {len(bare)} round trips (around each round's "
                   f"run, half before, half after)")
             print(f"{'':14s} ratio end to end / bare (medians), by round: {', '.join(f'{r:.2f}' for r in ratios)}; "
-                  f"median {np.median(ratios):.2f}: {'within' if np.median(ratios) <= 2.0 else 'above'} the "
-                  f"goal of 2")
+                  f"median {np.median(ratios):.2f}: {'within' if np.median(ratios) <= GOAL_RATIO else 'above'} "
+                  f"the goal of {GOAL_RATIO:g}")
             print("               the runtime's ticks, last round: "
                   + rounds[-1].emulator.runtime_timing.replace("\n", "\n" + " " * 15))
             tables[interface] = frame_rates(rounds[-1].emulator)
